@@ -1,0 +1,40 @@
+"""rmp-torch: a batched, differentiable RMP tree (RMPflow) in torch, and the RMP-VICES controller."""
+
+from rmp_torch import leaves, maps, robots
+from rmp_torch.kinematics import LinkFrames, PointKinematics, SerialKinematics, link_orientation, points_on_links
+from rmp_torch.leaves import (
+    CollisionDamper,
+    ImpedanceAttractor,
+    JointDamping,
+    JointLimit,
+    Leaf,
+    LeafOutput,
+    OrientationAttractor,
+    critical_damping,
+    orientation_error,
+)
+from rmp_torch.maps import (
+    DifferentiableMap,
+    DistanceToPlanes,
+    DistanceToSpheres,
+    ForwardKinematics,
+    JointSpace,
+    LinkOrientation,
+    LinkPoints,
+    SelectCoordinates,
+    TaskMap,
+)
+from rmp_torch.resolve import resolve
+from rmp_torch.rmp_vices import build_rmp_vices_tree
+from rmp_torch.state import TaskState
+from rmp_torch.tree import Node, RMPResult, RMPTree, pullback
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CollisionDamper", "DifferentiableMap", "DistanceToPlanes", "DistanceToSpheres", "ForwardKinematics",
+    "ImpedanceAttractor", "JointDamping", "JointLimit", "JointSpace", "Leaf", "LeafOutput", "LinkFrames",
+    "LinkOrientation", "LinkPoints", "Node", "OrientationAttractor", "PointKinematics", "RMPResult", "RMPTree",
+    "SelectCoordinates", "SerialKinematics", "TaskMap", "TaskState", "build_rmp_vices_tree", "critical_damping",
+    "leaves", "link_orientation", "maps", "orientation_error", "points_on_links", "pullback", "resolve", "robots",
+]

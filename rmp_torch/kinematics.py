@@ -1,0 +1,208 @@
+"""Batched serial-chain kinematics from one pytorch-kinematics FK pass (MATH.md §2).
+
+pytorch-kinematics gives every link frame in the MJCF's world frame; we place the robot base at
+a (possibly batched) world pose, then derive — analytically, from the joint axes ``z_j`` and
+origins ``o_j`` — the position/angular Jacobians and the curvature terms ``J̇q̇`` of any points
+on the links.  Analytic Jacobians are used instead of forward-mode AD because they cost a few
+cross products per point and compile well (FACTS.md: nested ``jvp`` under ``torch.compile``
+segfaulted on torch 2.13 CPU); ``benchmarks/kinematics.py`` measures the two.
+
+Notation (all world frame, ``[B]`` batch, ``n`` joints, link ``k`` is moved by joints ``0..k``):
+
+* ``w_j = q̇_j z_j`` and ``Ω_k = Σ_{j≤k} w_j`` (angular velocity of link ``k``);
+* velocity of a point ``p`` on link ``k``: ``ṗ = Σ_{j≤k} w_j × (p − o_j) = Ω_k × p − C_k``
+  with ``C_k = Σ_{j≤k} w_j × o_j``;
+* ``ż_j = Ω_{j−1} × z_j``; with ``u_j = q̇_j ż_j`` the curvature of a point is
+  ``J̇_p q̇ = Σ_{j≤k} [u_j × (p − o_j) + w_j × (ṗ − ȯ_j)] = U_k × p − E_k + Ω_k × ṗ − D_k``
+  where ``U_k = Σ u_j``, ``E_k = Σ u_j × o_j``, ``D_k = Σ w_j × ȯ_j`` (prefix sums over joints),
+  and ``J̇_ω q̇ = U_k``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from rmp_torch.robots.serial_robot import SerialRobot
+
+
+@dataclass
+class LinkFrames:
+    """World-frame kinematic state of every moving link, ``[B]`` batch, ``n`` links/joints.
+
+    Attributes:
+        rotation: ``[B, n, 3, 3]`` link orientations (columns = link axes in world).
+        position: ``[B, n, 3]`` link origins = joint origins ``o_j``, m.
+        axis: ``[B, n, 3]`` joint axes ``z_j`` (unit).
+        qd: ``[B, n]`` joint velocities, rad/s.
+        omega: ``[B, n, 3]`` link angular velocities ``Ω_k``, rad/s.
+        origin_velocity: ``[B, n, 3]`` ``ȯ_j``, m/s.
+        sum_w_cross_o: ``[B, n, 3]`` ``C_k``.
+        sum_u: ``[B, n, 3]`` ``U_k`` (= ``J̇_ω q̇`` of link ``k``), rad/s².
+        sum_u_cross_o: ``[B, n, 3]`` ``E_k``.
+        sum_w_cross_odot: ``[B, n, 3]`` ``D_k``.
+    """
+
+    rotation: Tensor
+    position: Tensor
+    axis: Tensor
+    qd: Tensor
+    omega: Tensor
+    origin_velocity: Tensor
+    sum_w_cross_o: Tensor
+    sum_u: Tensor
+    sum_u_cross_o: Tensor
+    sum_w_cross_odot: Tensor
+
+    @property
+    def dof(self) -> int:
+        return self.axis.shape[-2]
+
+
+@dataclass
+class PointKinematics:
+    """Kinematics of ``P`` points rigidly attached to links, world frame.
+
+    Attributes:
+        position: ``[B, P, 3]`` m. velocity: ``[B, P, 3]`` m/s.
+        jacobian: ``[B, P, 3, n]`` ``∂p/∂q``. jdot_qdot: ``[B, P, 3]`` ``J̇q̇``, m/s².
+    """
+
+    position: Tensor
+    velocity: Tensor
+    jacobian: Tensor
+    jdot_qdot: Tensor
+
+
+def _exclusive_cumsum(x: Tensor, dim: int) -> Tensor:
+    return torch.cumsum(x, dim=dim) - x
+
+
+class SerialKinematics(nn.Module):
+    """All link frames of a :class:`SerialRobot` from one pytorch-kinematics FK pass.
+
+    Args:
+        robot: the robot description (its MJCF builds the pytorch-kinematics chain).
+        analytical_grad: forwarded to pytorch-kinematics.  ``False`` (default) keeps the plain
+            autograd graph, which supports ``create_graph`` (gradgradcheck, Hessian-vector
+            products); ``True`` uses its faster first-order-only analytic backward.
+    """
+
+    def __init__(self, robot: SerialRobot, analytical_grad: bool = False) -> None:
+        super().__init__()
+        self.robot = robot
+        self.analytical_grad = analytical_grad
+        chain = robot.chain()
+        self._frame_indices = [int(i) for i in chain.get_frame_indices(*robot.link_names)]
+        base_pos, base_rot = robot.base_pose()
+        # The MJCF's own base pose is folded into pytorch-kinematics' output; we undo it so that
+        # the base pose given at call time is the only one (the MJCF default is identity).
+        self.register_buffer("_mjcf_base_rotation", torch.as_tensor(base_rot, dtype=torch.float64), persistent=False)
+        self.register_buffer("_mjcf_base_position", torch.as_tensor(base_pos, dtype=torch.float64), persistent=False)
+
+    @property
+    def dof(self) -> int:
+        return self.robot.dof
+
+    def link_transforms(self, q: Tensor) -> tuple[Tensor, Tensor]:
+        """Link rotations ``[B, n, 3, 3]`` and origins ``[B, n, 3]`` in the robot's base frame."""
+        chain = self.robot.chain(dtype=q.dtype, device=q.device)
+        frames = chain.forward_kinematics_tensor(q, analytical_grad=self.analytical_grad)  # [F, B, 4, 4]
+        links = frames[self._frame_indices].transpose(0, 1)  # [B, n, 4, 4]
+        rot_b = self._mjcf_base_rotation.to(q)
+        pos_b = self._mjcf_base_position.to(q)
+        rotation = torch.einsum("ji,bnjk->bnik", rot_b, links[..., :3, :3])
+        position = torch.einsum("ji,bnj->bni", rot_b, links[..., :3, 3] - pos_b)
+        return rotation, position
+
+    def forward(
+        self,
+        q: Tensor,
+        qd: Tensor,
+        base_position: Tensor | None = None,
+        base_rotation: Tensor | None = None,
+    ) -> LinkFrames:
+        """Link frames and velocity prefix sums.
+
+        Args:
+            q, qd: ``[B, n]`` joint positions (rad) and velocities (rad/s).
+            base_position: ``[B, 3]`` or ``[3]`` robot base position in the world, m (default 0).
+            base_rotation: ``[B, 3, 3]`` or ``[3, 3]`` base orientation in the world (default I).
+        """
+        rotation, position = self.link_transforms(q)
+        if base_rotation is not None:
+            base_rotation = base_rotation.expand(q.shape[0], 3, 3)
+            rotation = base_rotation[:, None] @ rotation
+            position = torch.einsum("bij,bnj->bni", base_rotation, position)
+        if base_position is not None:
+            position = position + base_position.expand(q.shape[0], 3)[:, None, :]
+        axis = rotation[..., :, 2]
+        w = qd[..., None] * axis
+        omega = torch.cumsum(w, dim=-2)
+        omega_prev = omega - w
+        w_cross_o = torch.linalg.cross(w, position)
+        sum_w_cross_o = torch.cumsum(w_cross_o, dim=-2)
+        # ȯ_j = Ω_{j−1} × o_j − C_{j−1}
+        origin_velocity = torch.linalg.cross(omega_prev, position) - (sum_w_cross_o - w_cross_o)
+        u = torch.linalg.cross(omega_prev, w)
+        return LinkFrames(
+            rotation=rotation,
+            position=position,
+            axis=axis,
+            qd=qd,
+            omega=omega,
+            origin_velocity=origin_velocity,
+            sum_w_cross_o=sum_w_cross_o,
+            sum_u=torch.cumsum(u, dim=-2),
+            sum_u_cross_o=torch.cumsum(torch.linalg.cross(u, position), dim=-2),
+            sum_w_cross_odot=torch.cumsum(torch.linalg.cross(w, origin_velocity), dim=-2),
+        )
+
+
+def points_on_links(frames: LinkFrames, link_index: Tensor, local_points: Tensor) -> PointKinematics:
+    """Position, velocity, Jacobian and ``J̇q̇`` of points fixed on links.
+
+    Args:
+        frames: output of :class:`SerialKinematics`.
+        link_index: ``[P]`` long, carrying link of each point.
+        local_points: ``[P, 3]`` (or ``[B, P, 3]``) point coordinates in the carrying link's frame, m.
+    """
+    rot = frames.rotation[:, link_index]  # [B, P, 3, 3]
+    p = frames.position[:, link_index] + (rot @ local_points[..., None])[..., 0]
+    omega = frames.omega[:, link_index]
+    pd = torch.linalg.cross(omega, p) - frames.sum_w_cross_o[:, link_index]
+    jdqd = (
+        torch.linalg.cross(frames.sum_u[:, link_index], p)
+        - frames.sum_u_cross_o[:, link_index]
+        + torch.linalg.cross(omega, pd)
+        - frames.sum_w_cross_odot[:, link_index]
+    )
+    b, n = frames.qd.shape
+    # column j of J is z_j × (p − o_j) = z_j × p − z_j × o_j for joints j ≤ k (those that move
+    # link k), else 0; z_j × p for all (j, p) is one batched matmul with the skew matrices [z_j]×
+    z = frames.axis
+    zero = torch.zeros_like(z[..., 0])
+    skew = torch.stack(
+        [zero, -z[..., 2], z[..., 1], z[..., 2], zero, -z[..., 0], -z[..., 1], z[..., 0], zero], dim=-1
+    ).reshape(b, n * 3, 3)
+    z_cross_p = (skew @ p.transpose(1, 2)).reshape(b, n, 3, -1).permute(0, 3, 2, 1)  # [B, P, 3, n]
+    z_cross_o = torch.linalg.cross(z, frames.position).transpose(1, 2)  # [B, 3, n]
+    moves = (torch.arange(n, device=link_index.device)[None, :] <= link_index[:, None]).to(p.dtype)  # [P, n]
+    jacobian = (z_cross_p - z_cross_o[:, None]) * moves[None, :, None, :]
+    return PointKinematics(position=p, velocity=pd, jacobian=jacobian, jdot_qdot=jdqd)
+
+
+def link_orientation(frames: LinkFrames, link: int, rotation_offset: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Orientation, angular velocity, angular Jacobian and ``J̇_ω q̇`` of one link (world frame).
+
+    Returns:
+        ``R [B, 3, 3]``, ``ω [B, 3]``, ``J_ω [B, 3, n]``, ``J̇_ω q̇ [B, 3]``.
+    """
+    rot = frames.rotation[:, link]
+    if rotation_offset is not None:
+        rot = rot @ rotation_offset
+    moves = (torch.arange(frames.dof, device=rot.device) <= link).to(rot.dtype)
+    jac = (frames.axis * moves[:, None]).transpose(-1, -2)
+    return rot, frames.omega[:, link], jac, frames.sum_u[:, link]

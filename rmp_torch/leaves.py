@@ -1,0 +1,242 @@
+"""Leaf policies of the RMP tree (MATH.md §4).
+
+A leaf is an ``nn.Module`` ``forward(state, context) -> LeafOutput`` on a :class:`TaskState`
+bank ``[B, K, m]``.  It returns the desired acceleration ``a [B, K, m]`` and the metric, either
+diagonal ``[B, K, m]`` (banks of scalar leaves, identity metrics) or full ``[B, K, m, m]``.  A
+leaf with GDS curvature terms also returns its natural-form force ``f [B, K, m]`` (then
+``f ≠ M a`` in general; the tree pulls back ``f``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from rmp_torch.state import TaskState
+
+#: Stiffness below this is treated as zero inside ``sqrt`` (keeps the gradient of
+#: ``K_d = 2√K_p`` finite at ``K_p = 0``).
+_STIFFNESS_FLOOR = 1e-12
+
+
+class LeafOutput(NamedTuple):
+    """``accel [B, K, m]``, ``metric [B, K, m]`` (diagonal) or ``[B, K, m, m]``, optional ``force [B, K, m]``."""
+
+    accel: Tensor
+    metric: Tensor
+    force: Tensor | None = None
+
+    @property
+    def diagonal(self) -> bool:
+        return self.metric.dim() == self.accel.dim()
+
+
+class Leaf(nn.Module):
+    """Base class.  ``context_spec`` maps context keys to their trailing shape."""
+
+    stage: str = "leaves"
+
+    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+        return {}
+
+    def optional_context(self) -> set[str]:
+        return set()
+
+
+def critical_damping(stiffness: Tensor, damping_ratio: float | Tensor = 1.0) -> Tensor:
+    """``K_d = 2 ζ √K_p`` (unit mass), with a floor that keeps the gradient finite at ``K_p = 0``."""
+    return 2.0 * damping_ratio * torch.sqrt(torch.clamp(stiffness, min=_STIFFNESS_FLOOR))
+
+
+def orientation_error(rotation: Tensor, goal: Tensor) -> Tensor:
+    """Paper eq. 4: ``e_r = ½ Σ_i r_i × r_gi`` (= sin θ · axis of the rotation ``R → R_g``, world).
+
+    Args:
+        rotation, goal: ``[..., 3, 3]`` rotation matrices (columns are the frame axes).
+    """
+    return 0.5 * torch.linalg.cross(rotation, goal, dim=-2).sum(-1)
+
+
+class ImpedanceAttractor(Leaf):
+    """Position impedance, paper eq. 3: ``a = K_p (x_g − x) − K_d ẋ``, ``M = w I₃``.
+
+    Context: ``goal [B, 3]`` (m, world), ``stiffness [B, 3]`` (diagonal ``K_p``, 1/s²).
+    ``K_d = 2ζ√K_p`` (critical damping at ``ζ = 1``).  ``weight`` scales the identity metric (1 in
+    the paper).
+    """
+
+    def __init__(self, goal_key: str = "goal_position", stiffness_key: str = "stiffness_position", damping_ratio: float = 1.0, weight: float = 1.0) -> None:
+        super().__init__()
+        self.goal_key, self.stiffness_key = goal_key, stiffness_key
+        self.damping_ratio, self.weight = damping_ratio, weight
+
+    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+        return {self.goal_key: (3,), self.stiffness_key: (3,)}
+
+    def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
+        goal = context[self.goal_key][:, None, :]
+        kp = context[self.stiffness_key][:, None, :]
+        accel = kp * (goal - state.x) - critical_damping(kp, self.damping_ratio) * state.xd
+        return LeafOutput(accel, torch.full_like(accel, self.weight))
+
+
+class OrientationAttractor(Leaf):
+    """Orientation impedance on SO(3), paper eq. 4–5: ``a = K_p e_r(R, R_g) − K_d ω``, ``M = w I₃``.
+
+    Context: ``goal [B, 3, 3]`` (rotation matrix, world), ``stiffness [B, 3]`` (1/s²).
+    """
+
+    def __init__(self, goal_key: str = "goal_rotation", stiffness_key: str = "stiffness_rotation", damping_ratio: float = 1.0, weight: float = 1.0) -> None:
+        super().__init__()
+        self.goal_key, self.stiffness_key = goal_key, stiffness_key
+        self.damping_ratio, self.weight = damping_ratio, weight
+
+    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+        return {self.goal_key: (3, 3), self.stiffness_key: (3,)}
+
+    def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
+        goal = context[self.goal_key][:, None]
+        kp = context[self.stiffness_key][:, None, :]
+        accel = kp * orientation_error(state.x, goal) - critical_damping(kp, self.damping_ratio) * state.xd
+        return LeafOutput(accel, torch.full_like(accel, self.weight))
+
+
+class CollisionDamper(Leaf):
+    """Collision avoidance on scalar distances, paper eq. 6: ``a = −η ẋ``, ``m = max(−ẋ, 0)² / x⁴``.
+
+    Damping only (no repulsion): the metric is non-zero only while the distance *decreases*.
+    Numerical guards (the paper does not need to state them; we document them here):
+
+    * ``x`` is clamped at ``distance_floor`` (m) so penetration (``x ≤ 0``) stays finite;
+    * the metric is saturated smoothly, ``m_b = m / (1 + m / metric_cap)`` (≤ ``metric_cap``,
+      ≈ ``m`` while ``m ≪ metric_cap``);
+    * optional ``cutoff`` (m): beyond it the metric is multiplied by a C¹ taper to zero
+      (``None``, the default, keeps the paper's metric: at 0.5 m approaching at 0.3 m/s it is
+      ~1.4, small next to the attractors' identity metrics but not zero).
+
+    With ``curvature=True`` the GDS terms of MATH.md §4 are added: ``M = m + ½ ẋ ∂m/∂ẋ`` and
+    ``f = m a − ½ (∂m/∂x) ẋ²`` (for the plain metric: ``M = 2m`` while approaching and
+    ``f = m a + 2 m ẋ² / x``).
+    """
+
+    def __init__(self, eta: float = 10.0, distance_floor: float = 1e-3, metric_cap: float = 1e4, cutoff: float | None = None, curvature: bool = False) -> None:
+        super().__init__()
+        if distance_floor <= 0 or metric_cap <= 0 or (cutoff is not None and cutoff <= 0):
+            raise ValueError("CollisionDamper: 'distance_floor', 'metric_cap' and 'cutoff' must be positive")
+        self.eta = nn.Parameter(torch.tensor(float(eta)), requires_grad=False)
+        self.distance_floor, self.metric_cap, self.cutoff, self.curvature = distance_floor, metric_cap, cutoff, curvature
+
+    def metric_and_partials(self, x: Tensor, xd: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Bounded metric ``m_b`` and its partials ``∂m_b/∂x``, ``∂m_b/∂ẋ`` (closed form)."""
+        xc = torch.clamp(x, min=self.distance_floor)
+        inside = (x > self.distance_floor).to(x.dtype)  # ∂xc/∂x
+        approach = torch.relu(-xd)
+        m = approach**2 / xc**4
+        dm_dx = -4.0 * m / xc * inside
+        dm_dxd = -2.0 * approach / xc**4
+        if self.cutoff is not None:
+            t = torch.clamp(x / self.cutoff, 0.0, 1.0)
+            taper = (1 - t) ** 2 * (1 + 2 * t)  # C¹, 1 at x ≤ 0, 0 at x ≥ cutoff
+            dtaper = -6 * t * (1 - t) / self.cutoff * ((x > 0) & (x < self.cutoff)).to(x.dtype)
+            dm_dx = dm_dx * taper + m * dtaper
+            dm_dxd = dm_dxd * taper
+            m = m * taper
+        scale = 1.0 / (1.0 + m / self.metric_cap)
+        return m * scale, dm_dx * scale**2, dm_dxd * scale**2
+
+    def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
+        x, xd = state.x, state.xd
+        metric, dm_dx, dm_dxd = self.metric_and_partials(x, xd)
+        accel = -self.eta.to(x) * xd
+        if not self.curvature:
+            return LeafOutput(accel, metric)
+        return LeafOutput(accel, metric + 0.5 * xd * dm_dxd, metric * accel - 0.5 * dm_dx * xd**2)
+
+
+class JointLimit(Leaf):
+    """Joint-limit RMP (Cheng et al., RMPflow; the form of MATH.md §4) on the joint space.
+
+    Per limited joint with range ``[l, u]``: ``s = (q − l)/(u − l)`` (clamped to [0, 1]),
+    ``d = 4 s (1 − s)``, ``α_u = 1 − exp(−max(q̇,0)²/2σ²)``, ``α_l = 1 − exp(−min(q̇,0)²/2σ²)``,
+    ``b = s (α_u d + 1 − α_u) + (1 − s)(α_l d + 1 − α_l)``, metric ``G = λ / (b + b_min)²`` and
+    ``a = ν_p (q₀ − q) − ν_d q̇`` with ``q₀`` mid-range.  ``b_min`` keeps ``G`` finite at a limit
+    (``G ≤ λ / b_min²``).  Continuous joints get metric 0 (no leaf).
+
+    Defaults are the published ones (λ 0.01, σ 0.1, ν_p = ν_d = 1e-5); the controllers issue
+    tunes them for the Jaco.  ``curvature=True`` adds the GDS terms with the factor λ included:
+    ``M = G + ½ q̇ ∂G/∂q̇``, ``f = G a − ½ (∂G/∂q) q̇²``.
+
+    Args:
+        lower, upper: ``[n]`` limits (rad); ±inf or ``limited=False`` for continuous joints.
+        limited: ``[n]`` bool.
+    """
+
+    def __init__(self, lower: Tensor, upper: Tensor, limited: Tensor, lam: float = 0.01, sigma: float = 0.1,
+                 nu_p: float = 1e-5, nu_d: float = 1e-5, b_min: float = 1e-3, curvature: bool = False) -> None:
+        super().__init__()
+        limited = torch.as_tensor(limited, dtype=torch.bool)
+        lower = torch.where(limited, torch.as_tensor(lower, dtype=torch.float64), torch.zeros(()).double())
+        upper = torch.where(limited, torch.as_tensor(upper, dtype=torch.float64), torch.ones(()).double())
+        if bool((upper <= lower).any()):
+            raise ValueError("JointLimit: every limited joint needs 'upper' > 'lower'")
+        self.register_buffer("lower", lower, persistent=False)
+        self.register_buffer("upper", upper, persistent=False)
+        self.register_buffer("limited", limited, persistent=False)
+        self.lam = nn.Parameter(torch.tensor(float(lam)), requires_grad=False)
+        self.sigma = nn.Parameter(torch.tensor(float(sigma)), requires_grad=False)
+        self.nu_p = nn.Parameter(torch.tensor(float(nu_p)), requires_grad=False)
+        self.nu_d = nn.Parameter(torch.tensor(float(nu_d)), requires_grad=False)
+        self.b_min, self.curvature = b_min, curvature
+
+    def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
+        q, qd = state.x, state.xd  # [B, 1, n]
+        lower, upper = self.lower.to(q), self.upper.to(q)
+        span = upper - lower
+        lam, sigma = self.lam.to(q), self.sigma.to(q)
+        s = torch.clamp((q - lower) / span, 0.0, 1.0)
+        ds_dq = ((q > lower) & (q < upper)).to(q.dtype) / span
+        d = 4.0 * s * (1.0 - s)
+        up, down = torch.relu(qd), -torch.relu(-qd)
+        e_u, e_l = torch.exp(-(up**2) / (2 * sigma**2)), torch.exp(-(down**2) / (2 * sigma**2))
+        alpha_u, alpha_l = 1.0 - e_u, 1.0 - e_l
+        b = s * (alpha_u * d + 1 - alpha_u) + (1 - s) * (alpha_l * d + 1 - alpha_l)
+        bc = b + self.b_min
+        metric = lam / bc**2
+        accel = self.nu_p.to(q) * (0.5 * (lower + upper) - q) - self.nu_d.to(q) * qd
+        keep = self.limited.to(q.device)
+        metric = torch.where(keep, metric, torch.zeros_like(metric))
+        accel = torch.where(keep, accel, torch.zeros_like(accel))
+        if not self.curvature:
+            return LeafOutput(accel, metric)
+        db_ds = (alpha_u * d + 1 - alpha_u) - (alpha_l * d + 1 - alpha_l) + (s * alpha_u + (1 - s) * alpha_l) * 4.0 * (1 - 2 * s)
+        db_dqd = s * (d - 1) * e_u * up / sigma**2 + (1 - s) * (d - 1) * e_l * down / sigma**2
+        dG = -2.0 * lam / bc**3
+        dG_dq = torch.where(keep, dG * db_ds * ds_dq, torch.zeros_like(metric))
+        dG_dqd = torch.where(keep, dG * db_dqd, torch.zeros_like(metric))
+        return LeafOutput(accel, metric + 0.5 * qd * dG_dqd, metric * accel - 0.5 * dG_dq * qd**2)
+
+
+class JointDamping(Leaf):
+    """Weak joint-space damping / posture leaf for the null space: ``a = k (q₀ − q) − d q̇``, ``M = w I``.
+
+    ``q₀`` comes from the context key ``posture_key`` (``[B, n]``) if set, else the ``posture``
+    given here (default: no posture term, ``k`` ignored).
+    """
+
+    def __init__(self, damping: float = 1.0, stiffness: float = 0.0, weight: float = 1e-2, posture: Tensor | None = None, posture_key: str | None = None) -> None:
+        super().__init__()
+        self.damping, self.stiffness, self.weight, self.posture_key = damping, stiffness, weight, posture_key
+        self.register_buffer("posture", None if posture is None else torch.as_tensor(posture, dtype=torch.float64), persistent=False)
+
+    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+        return {} if self.posture_key is None else {self.posture_key: (None,)}
+
+    def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
+        q, qd = state.x, state.xd
+        accel = -self.damping * qd
+        posture = context[self.posture_key][:, None, :] if self.posture_key is not None else self.posture
+        if posture is not None and self.stiffness:
+            accel = accel + self.stiffness * (posture.to(q) - q)
+        return LeafOutput(accel, torch.full_like(accel, self.weight))

@@ -1,0 +1,263 @@
+"""Task maps of the RMP tree (MATH.md §2–3).
+
+A map is an ``nn.Module`` ``forward(parent, context) -> child``: ``parent`` is a
+:class:`TaskState` (or, for children of :class:`ForwardKinematics`, a :class:`LinkFrames`);
+the child is a :class:`TaskState` whose Jacobians are referred to the root (chain rule applied
+here, so leaves pull back in one step).  ``context`` is a ``dict`` of ``[B, ...]`` tensors
+(goals, obstacles, base pose); each map names the keys it reads in ``context_spec``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch
+from torch import Tensor, nn
+from torch.func import jacfwd, jvp, vmap
+
+from rmp_torch.kinematics import LinkFrames, SerialKinematics, link_orientation, points_on_links
+from rmp_torch.robots.serial_robot import SerialRobot
+from rmp_torch.state import TaskState
+
+#: Floor for norms that divide (a control point exactly at an obstacle centre), m.
+_NORM_FLOOR = 1e-9
+
+
+def _safe_norm(v: Tensor) -> Tensor:
+    """``‖v‖`` over the last dim, smooth and ≥ _NORM_FLOOR (finite gradient at v = 0)."""
+    return torch.sqrt((v * v).sum(-1) + _NORM_FLOOR**2)
+
+
+class TaskMap(nn.Module):
+    """Base class.  ``context_spec`` maps context keys to their trailing shape (``None`` = any size)."""
+
+    #: which benchmark stage the map's cost belongs to
+    stage: str = "maps"
+
+    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+        return {}
+
+    def optional_context(self) -> set[str]:
+        return set()
+
+
+# ---------------------------------------------------------------------------------------------
+# joint space and generic maps
+# ---------------------------------------------------------------------------------------------
+class JointSpace(TaskMap):
+    """Identity map from the configuration space to itself (joint-limit / damping leaves)."""
+
+    def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
+        return parent
+
+
+class SelectCoordinates(TaskMap):
+    """``y = x[..., indices]`` on every space of the bank (e.g. the position part of a pose)."""
+
+    def __init__(self, indices: Sequence[int]) -> None:
+        super().__init__()
+        self.register_buffer("indices", torch.as_tensor(list(indices), dtype=torch.long), persistent=False)
+
+    def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
+        idx = self.indices
+        jac, jdqd = parent.root_jacobian()
+        return TaskState(x=parent.x[..., idx], xd=parent.xd[..., idx], J=jac[..., idx, :], Jdqd=jdqd[..., idx], mask=parent.mask)
+
+
+class DifferentiableMap(TaskMap):
+    """Any differentiable ``φ: R^d → R^m`` of the flattened parent coordinates ``x [B, K·m_p]``.
+
+    ``J_φ`` comes from forward-mode AD and ``J̇_φ ẋ`` from the second directional derivative
+    ``d²/dt² φ(x + t ẋ)|₀`` (a ``jvp`` of a ``jvp``), so small closed-form robots (a 2-D point
+    robot, a planar arm) can be written as plain torch functions.
+
+    Args:
+        fn: ``x [d] → y [m]`` for one sample (it is ``vmap``-ed over the batch).
+        out_dim: ``m``.
+    """
+
+    def __init__(self, fn: Callable[[Tensor], Tensor], out_dim: int) -> None:
+        super().__init__()
+        self.fn = fn
+        self.out_dim = out_dim
+
+    def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
+        b = parent.batch
+        x = parent.x.reshape(b, -1)
+        xd = parent.xd.reshape(b, -1)
+        fn = self.fn
+
+        def single(xi: Tensor, vi: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+            y, yd = jvp(fn, (xi,), (vi,))
+            _, curvature = jvp(lambda z: jvp(fn, (z,), (vi,))[1], (xi,), (vi,))
+            return y, yd, curvature
+
+        y, yd, curvature = vmap(single)(x, xd)
+        j_local = vmap(jacfwd(fn))(x)  # [B, m, d]
+        parent_j, parent_jdqd = parent.root_jacobian()
+        jac = j_local @ parent_j.reshape(b, -1, parent_j.shape[-1])
+        jdqd = (j_local @ parent_jdqd.reshape(b, -1, 1))[..., 0] + curvature
+        return TaskState(x=y[:, None], xd=yd[:, None], J=jac[:, None], Jdqd=jdqd[:, None])
+
+
+# ---------------------------------------------------------------------------------------------
+# kinematic maps (one FK pass, then selections of points and orientations)
+# ---------------------------------------------------------------------------------------------
+class ForwardKinematics(TaskMap):
+    """All link frames of a serial robot in the world frame (one pytorch-kinematics pass).
+
+    Its output is a :class:`LinkFrames`, consumed by :class:`LinkPoints` and
+    :class:`LinkOrientation` children.  The base pose is read from the context keys
+    ``base_position [B, 3]`` and ``base_rotation [B, 3, 3]`` if present (default: the MJCF's).
+    """
+
+    stage = "fk"
+
+    def __init__(self, robot: SerialRobot, base_position_key: str = "base_position", base_rotation_key: str = "base_rotation") -> None:
+        super().__init__()
+        self.robot = robot
+        self.kinematics = SerialKinematics(robot)
+        self.base_position_key = base_position_key
+        self.base_rotation_key = base_rotation_key
+        pos, rot = robot.base_pose()
+        self.register_buffer("default_base_position", torch.as_tensor(pos), persistent=False)
+        self.register_buffer("default_base_rotation", torch.as_tensor(rot), persistent=False)
+
+    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+        return {self.base_position_key: (3,), self.base_rotation_key: (3, 3)}
+
+    def optional_context(self) -> set[str]:
+        return {self.base_position_key, self.base_rotation_key}
+
+    def forward(self, parent: TaskState, context: dict[str, Tensor]) -> LinkFrames:
+        q, qd = parent.x[:, 0], parent.xd[:, 0]
+        pos = context.get(self.base_position_key, self.default_base_position.to(q))
+        rot = context.get(self.base_rotation_key, self.default_base_rotation.to(q))
+        return self.kinematics(q, qd, pos, rot)
+
+
+class LinkPoints(TaskMap):
+    """Points (or spheres) fixed on links → ``R³`` bank of ``P`` positions (world frame).
+
+    Args:
+        link_index: ``[P]`` carrying link of each point (index into the robot's moving links).
+        local_points: ``[P, 3]`` coordinates in the carrying link's frame, m.
+        radii: ``[P]`` sphere radii (m) for distance maps; default zeros (bare points).
+    """
+
+    def __init__(self, link_index: Sequence[int] | Tensor, local_points: Tensor, radii: Tensor | None = None) -> None:
+        super().__init__()
+        link_index = torch.as_tensor(link_index, dtype=torch.long)
+        local_points = torch.as_tensor(local_points, dtype=torch.float64).reshape(-1, 3)
+        if local_points.shape[0] != link_index.shape[0]:
+            raise ValueError(f"'local_points' has {local_points.shape[0]} rows but 'link_index' has {link_index.shape[0]}")
+        radii = torch.zeros(link_index.shape[0], dtype=torch.float64) if radii is None else torch.as_tensor(radii, dtype=torch.float64)
+        self.register_buffer("link_index", link_index, persistent=False)
+        self.register_buffer("local_points", local_points, persistent=False)
+        self.register_buffer("radii", radii, persistent=False)
+
+    def forward(self, parent: LinkFrames, context: dict[str, Tensor]) -> TaskState:
+        dtype = parent.position.dtype
+        pts = points_on_links(parent, self.link_index, self.local_points.to(dtype))
+        return TaskState(
+            x=pts.position, xd=pts.velocity, J=pts.jacobian, Jdqd=pts.jdot_qdot, extras={"radius": self.radii.to(dtype)}
+        )
+
+
+class LinkOrientation(TaskMap):
+    """A link's orientation → SO(3) with angular-velocity coordinates (``x`` = ``[B, 1, 3, 3]``)."""
+
+    def __init__(self, link: int, rotation_offset: Tensor | None = None) -> None:
+        super().__init__()
+        self.link = int(link)
+        offset = torch.eye(3, dtype=torch.float64) if rotation_offset is None else torch.as_tensor(rotation_offset, dtype=torch.float64)
+        self.register_buffer("rotation_offset", offset, persistent=False)
+
+    def forward(self, parent: LinkFrames, context: dict[str, Tensor]) -> TaskState:
+        rot, omega, jac, jdqd = link_orientation(parent, self.link, self.rotation_offset.to(parent.rotation.dtype))
+        return TaskState(x=rot[:, None], xd=omega[:, None], J=jac[:, None], Jdqd=jdqd[:, None])
+
+
+# ---------------------------------------------------------------------------------------------
+# distance maps (MATH.md §3); obstacles are static
+# ---------------------------------------------------------------------------------------------
+class DistanceToSpheres(TaskMap):
+    """Control-point spheres × sphere obstacles → scalar distances, bank ``K = P·S``.
+
+    ``x = ‖p − c‖ − R − r_cp``, ``J = nᵀ J_p``, ``J̇q̇ = nᵀ J̇_p q̇ + (‖ṗ‖² − (nᵀṗ)²)/‖p − c‖``
+    (factored over the control points: local Jacobian ``nᵀ``, see :class:`TaskState`).
+    Context: ``centers [B, S, 3]`` (m), ``radii [B, S]`` (m), ``mask [B, S]`` (1 = present).
+    Entry ``k = p·S + s``.  Padding entries may hold any finite value; the mask removes them.
+    """
+
+    def __init__(self, centers_key: str = "sphere_centers", radii_key: str = "sphere_radii", mask_key: str = "sphere_mask") -> None:
+        super().__init__()
+        self.centers_key, self.radii_key, self.mask_key = centers_key, radii_key, mask_key
+
+    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+        return {self.centers_key: (None, 3), self.radii_key: (None,), self.mask_key: (None,)}
+
+    def optional_context(self) -> set[str]:
+        return {self.mask_key}
+
+    def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
+        centers = context[self.centers_key]
+        radii = context[self.radii_key]
+        b, p_count, s_count = parent.batch, parent.size, centers.shape[1]
+        diff = parent.x[:, :, None, :] - centers[:, None, :, :]  # [B, P, S, 3]
+        dist = _safe_norm(diff)
+        normal = diff / dist[..., None]
+        x = dist - radii[:, None, :] - parent.extras.get("radius", torch.zeros(p_count).to(dist))[None, :, None]
+        pd = parent.xd[:, :, None, :]
+        n_pd = (normal * pd).sum(-1)
+        curvature = ((pd * pd).sum(-1) - n_pd**2) / dist  # J̇_x ẋ_p of the distance itself
+        mask = _bank_mask(context.get(self.mask_key), parent.mask, b, p_count, s_count, dist.device)
+        return TaskState(
+            x=x.reshape(b, -1, 1), xd=n_pd.reshape(b, -1, 1), mask=mask,
+            parent=parent, local_J=normal[..., None, :], local_curvature=curvature[..., None],
+        )
+
+
+class DistanceToPlanes(TaskMap):
+    """Control-point spheres × half-spaces → scalar distances, bank ``K = P·L``.
+
+    ``x = nᵀ(p − c) − r_cp`` with the unit normal ``n`` pointing into free space (normalised
+    here), ``J = nᵀ J_p``, ``J̇q̇ = nᵀ J̇_p q̇`` (factored over the control points).  Context: ``points [B, L, 3]``,
+    ``normals [B, L, 3]``, ``mask [B, L]``.
+    """
+
+    def __init__(self, points_key: str = "plane_points", normals_key: str = "plane_normals", mask_key: str = "plane_mask") -> None:
+        super().__init__()
+        self.points_key, self.normals_key, self.mask_key = points_key, normals_key, mask_key
+
+    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+        return {self.points_key: (None, 3), self.normals_key: (None, 3), self.mask_key: (None,)}
+
+    def optional_context(self) -> set[str]:
+        return {self.mask_key}
+
+    def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
+        points = context[self.points_key]
+        normals = context[self.normals_key]
+        normals = normals / _safe_norm(normals)[..., None]
+        b, p_count, l_count = parent.batch, parent.size, points.shape[1]
+        radius = parent.extras.get("radius", torch.zeros(p_count).to(points))
+        x = torch.einsum("blk,bplk->bpl", normals, parent.x[:, :, None, :] - points[:, None]) - radius[None, :, None]
+        xd = torch.einsum("blk,bpk->bpl", normals, parent.xd)
+        mask = _bank_mask(context.get(self.mask_key), parent.mask, b, p_count, l_count, x.device)
+        return TaskState(
+            x=x.reshape(b, -1, 1), xd=xd.reshape(b, -1, 1), mask=mask,
+            parent=parent, local_J=normals[:, None, :, None, :].expand(b, p_count, l_count, 1, 3), local_curvature=torch.zeros_like(x)[..., None],
+        )
+
+
+def _bank_mask(obstacle_mask: Tensor | None, point_mask: Tensor | None, b: int, p: int, s: int, device: torch.device) -> Tensor | None:
+    """Mask of the ``[B, P·S]`` bank from an obstacle mask ``[B, S]`` and a point mask ``[B, P]``."""
+    if obstacle_mask is None and point_mask is None:
+        return None
+    mask = torch.ones(b, p, s, dtype=torch.bool, device=device)
+    if obstacle_mask is not None:
+        mask = mask & (obstacle_mask[:, None, :] != 0)
+    if point_mask is not None:
+        mask = mask & point_mask[:, :, None]
+    return mask.reshape(b, p * s)

@@ -1,0 +1,76 @@
+"""The RMP-VICES tree of the paper (Fig. 2) for a serial robot.
+
+Root (configuration space) →
+  * ``fk`` (all link frames, one pytorch-kinematics pass) →
+      * ``ee_position`` (R³) with ``ee_attractor`` (paper eq. 3, metric I),
+      * ``ee_rotation`` (SO(3)) with ``ee_orientation`` (paper eq. 4–5, metric I),
+      * ``control_points`` (spheres covering the collision capsules) →
+          ``sphere_distances`` with ``sphere_damper`` and ``plane_distances`` with
+          ``plane_damper`` (paper eq. 6);
+  * ``joints`` (identity) with ``joint_limits`` (Cheng et al.) and optionally ``joint_damping``.
+
+Context keys: ``goal_position [B,3]``, ``goal_rotation [B,3,3]``, ``stiffness_position [B,3]``,
+``stiffness_rotation [B,3]``, ``sphere_centers [B,S,3]``, ``sphere_radii [B,S]``,
+``sphere_mask [B,S]``, ``plane_points [B,L,3]``, ``plane_normals [B,L,3]``, ``plane_mask [B,L]``,
+optional ``base_position [B,3]``, ``base_rotation [B,3,3]``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from rmp_torch.leaves import CollisionDamper, ImpedanceAttractor, JointDamping, JointLimit, OrientationAttractor
+from rmp_torch.maps import DistanceToPlanes, DistanceToSpheres, ForwardKinematics, JointSpace, LinkOrientation, LinkPoints
+from rmp_torch.robots.serial_robot import SerialRobot
+from rmp_torch.tree import RMPTree
+
+
+def build_rmp_vices_tree(
+    robot: SerialRobot,
+    spheres: bool = True,
+    planes: bool = True,
+    joint_limits: bool = True,
+    joint_damping: bool = False,
+    collision: dict[str, Any] | None = None,
+    joint_limit: dict[str, Any] | None = None,
+    damping: dict[str, Any] | None = None,
+    **tree_kwargs: Any,
+) -> RMPTree:
+    """Build the RMP-VICES tree for ``robot``.
+
+    ``spheres=planes=joint_limits=False`` leaves the two attractors: the tree then reduces to
+    VICES in task space (MATH.md §4).  ``collision``, ``joint_limit`` and ``damping`` are keyword
+    arguments for :class:`CollisionDamper`, :class:`JointLimit` and :class:`JointDamping`;
+    ``tree_kwargs`` go to :class:`RMPTree` (resolve settings).
+    """
+    tree = RMPTree(robot.dof, **tree_kwargs)
+    fk = tree.add_map("fk", ForwardKinematics(robot))
+    ee = fk.add_map("ee_position", LinkPoints([robot.ee_link_index], torch.as_tensor(robot.ee_offset)[None]))
+    ee.add_leaf("ee_attractor", ImpedanceAttractor())
+    rot = fk.add_map("ee_rotation", LinkOrientation(robot.ee_link_index, torch.as_tensor(robot.ee_rotation_offset)))
+    rot.add_leaf("ee_orientation", OrientationAttractor())
+    if spheres or planes:
+        cp = robot.control_points
+        points = fk.add_map(
+            "control_points",
+            LinkPoints(torch.as_tensor(cp.link_index), torch.as_tensor(cp.local_centers), torch.as_tensor(cp.radii)),
+        )
+        if spheres:
+            points.add_map("sphere_distances", DistanceToSpheres()).add_leaf("sphere_damper", CollisionDamper(**(collision or {})))
+        if planes:
+            points.add_map("plane_distances", DistanceToPlanes()).add_leaf("plane_damper", CollisionDamper(**(collision or {})))
+    if joint_limits or joint_damping:
+        joints = tree.add_map("joints", JointSpace())
+        if joint_limits:
+            joints.add_leaf(
+                "joint_limits",
+                JointLimit(
+                    torch.as_tensor(robot.joint_lower), torch.as_tensor(robot.joint_upper), torch.as_tensor(robot.limited),
+                    **(joint_limit or {}),
+                ),
+            )
+        if joint_damping:
+            joints.add_leaf("joint_damping", JointDamping(**(damping or {})))
+    return tree

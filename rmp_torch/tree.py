@@ -1,0 +1,346 @@
+"""The RMP tree: pushforward → leaves → pullback → resolve, batched (MATH.md §1).
+
+Build a tree by adding maps under the root (or under other nodes) and leaves on nodes::
+
+    tree = RMPTree(dof=7)
+    fk = tree.add_map("fk", ForwardKinematics(robot))
+    ee = fk.add_map("ee_position", LinkPoints([6], [[0, 0, -0.16]]))
+    ee.add_leaf("ee_attractor", ImpedanceAttractor())
+    result = tree(q, qd, context)          # result.qdd [*B, 7]
+
+Evaluation runs in four phases (each timed when ``timings`` is passed):
+
+1. pushforward — every map, parents before children, Jacobians composed to the root;
+2. leaves — every leaf on its node's state;
+3. pullback — ``f = Σ Jᵀ (f_leaf − M J̇q̇)``, ``M = Σ Jᵀ M_leaf J`` with ``f_leaf = M a`` unless
+   the leaf returns its own natural-form force (GDS curvature); masked entries contribute
+   exactly zero (their metric and force are replaced by zeros, not multiplied);
+4. resolve — regularised ``q̈ = M⁺ f`` with an acceleration cap (:mod:`rmp_torch.resolve`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor, nn
+
+from rmp_torch.checks import check_tensor, require_key
+from rmp_torch.leaves import Leaf, LeafOutput
+from rmp_torch.maps import TaskMap
+from rmp_torch.resolve import resolve
+from rmp_torch.state import TaskState
+
+
+class Node(nn.Module):
+    """A task space of the tree: the map from its parent and the leaves that live on it."""
+
+    def __init__(self, name: str, task_map: TaskMap | None, tree: RMPTree | None) -> None:
+        super().__init__()
+        self.name = name
+        self.task_map = task_map
+        self.children_nodes = nn.ModuleList()
+        self.leaves = nn.ModuleDict()
+        # a plain attribute (not a submodule) so the tree is not registered twice
+        object.__setattr__(self, "_tree", tree)
+
+    def add_map(self, name: str, task_map: TaskMap) -> Node:
+        """Add a child space reached through ``task_map``; returns its node."""
+        self._tree._claim(name)
+        node = Node(name, task_map, self._tree)
+        self.children_nodes.append(node)
+        return node
+
+    def add_leaf(self, name: str, leaf: Leaf) -> Leaf:
+        """Attach a leaf policy to this space; ``name`` keys its terms in :class:`RMPResult`."""
+        self._tree._claim(name)
+        self.leaves[name] = leaf
+        return leaf
+
+
+@dataclass
+class RMPResult:
+    """What one tree evaluation computed (batch dims ``[*B]`` as given).
+
+    Attributes:
+        qdd: ``[*B, n]`` resolved joint acceleration, rad/s².
+        force: ``[*B, n]`` root natural-form force ``f``.
+        metric: ``[*B, n, n]`` root metric ``M``.
+        states: per node name, its :class:`TaskState` (flattened batch ``[B]``), if kept.
+        leaf_outputs: per leaf name, its :class:`LeafOutput` (flattened batch), if kept.
+        leaf_terms: per leaf name, its pulled-back ``(f_i [*B, n], M_i [*B, n, n])``, if kept.
+    """
+
+    qdd: Tensor
+    force: Tensor
+    metric: Tensor
+    states: dict[str, object] = field(default_factory=dict)
+    leaf_outputs: dict[str, LeafOutput] = field(default_factory=dict)
+    leaf_terms: dict[str, tuple[Tensor, Tensor]] = field(default_factory=dict)
+
+
+class _Blocks:
+    """Per-entry force ``f [B, K, m]`` and metric blocks (diagonal ``[B, K, m]`` and/or full
+    ``[B, K, m, m]``) accumulated on one task space before it is pulled back to its parent."""
+
+    def __init__(self) -> None:
+        self.force: Tensor | None = None
+        self.diag: Tensor | None = None
+        self.full: Tensor | None = None
+
+    def add(self, force: Tensor, metric: Tensor, diagonal: bool) -> None:
+        self.force = force if self.force is None else self.force + force
+        if diagonal:
+            self.diag = metric if self.diag is None else self.diag + metric
+        else:
+            self.full = metric if self.full is None else self.full + metric
+
+    def apply(self, v: Tensor) -> Tensor:
+        """``M v`` for ``v [B, K, m]``."""
+        out = torch.zeros_like(v)
+        if self.diag is not None:
+            out = out + self.diag * v
+        if self.full is not None:
+            out = out + (self.full @ v[..., None])[..., 0]
+        return out
+
+
+def leaf_blocks(state: TaskState, out: LeafOutput) -> tuple[Tensor, Tensor]:
+    """A leaf's natural-form force ``f = M a`` (or its own ``f``) and metric, masked entries zeroed."""
+    metric = out.metric
+    if out.force is not None:
+        force = out.force
+    elif out.diagonal:
+        force = metric * out.accel
+    else:
+        force = (metric @ out.accel[..., None])[..., 0]
+    if state.mask is not None:
+        keep = state.mask[..., None]
+        # torch.where, not a product: a masked entry contributes exactly zero even if its
+        # (unused) values are huge
+        force = torch.where(keep, force, torch.zeros_like(force))
+        metric = torch.where(keep if out.diagonal else keep[..., None], metric, torch.zeros_like(metric))
+    return force, metric
+
+
+def pull_to_parent(state: TaskState, blocks: _Blocks) -> tuple[Tensor, Tensor]:
+    """Pull a factored space's blocks into its parent's entries: ``(f [B, P, m_p], M [B, P, m_p, m_p])``.
+
+    ``f_p = Σ_g J_lᵀ (f − M J̇_l ẋ)``, ``M_p = Σ_g J_lᵀ M J_l`` over the ``G`` children of entry ``p``.
+    """
+    jl = state.local_J  # [B, P, G, m, m_p]
+    b, p, g, m, mp = jl.shape
+    residual = (blocks.force - blocks.apply(state.local_curvature.reshape(b, p * g, m))).reshape(b, p, g, m)
+    if m == 1 and blocks.full is None and mp == 3:
+        # scalar banks over points (distances): the 6 distinct entries of Σ_g m n nᵀ as broadcast
+        # products — einsum would lower to tens of thousands of tiny batched matmuls
+        n = jl[..., 0, :]  # [B, P, G, 3]
+        weighted = n * blocks.diag.reshape(b, p, g, 1)
+        force = (n * residual).sum(2)
+        xx, yy, zz = (weighted * n).sum(2).unbind(-1)
+        xy = (weighted[..., 0] * n[..., 1]).sum(2)
+        xz = (weighted[..., 0] * n[..., 2]).sum(2)
+        yz = (weighted[..., 1] * n[..., 2]).sum(2)
+        metric = torch.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], dim=-1).reshape(b, p, 3, 3)
+        return force, metric
+    force = torch.einsum("bpgmi,bpgm->bpi", jl, residual)
+    metric = torch.zeros(b, p, mp, mp, dtype=jl.dtype, device=jl.device)
+    if blocks.diag is not None:
+        metric = metric + torch.einsum("bpgmi,bpgmj->bpij", jl * blocks.diag.reshape(b, p, g, m, 1), jl)
+    if blocks.full is not None:
+        metric = metric + torch.einsum("bpgmi,bpgml,bpglj->bpij", jl, blocks.full.reshape(b, p, g, m, m), jl)
+    return force, metric
+
+
+def pull_to_root(state: TaskState, blocks: _Blocks) -> tuple[Tensor, Tensor]:
+    """Pull a root-referred space's blocks to the root: ``f = Σ Jᵀ(f_k − M_k J̇q̇_k)``, ``M = Σ Jᵀ M_k J``."""
+    jac = state.J  # [B, K, m, n]
+    b, k, m, n = jac.shape
+    residual = blocks.force - blocks.apply(state.Jdqd)
+    flat = jac.reshape(b, k * m, n)
+    force = (flat.transpose(1, 2) @ residual.reshape(b, k * m, 1))[..., 0]
+    metric = torch.zeros(b, n, n, dtype=jac.dtype, device=jac.device)
+    if blocks.diag is not None:
+        metric = metric + (flat * blocks.diag.reshape(b, k * m, 1)).transpose(1, 2) @ flat
+    if blocks.full is not None:
+        # rows of M_k J_k, written as m broadcast multiply-adds (m ≤ 3 here) instead of a
+        # batched matmul of B·K tiny matrices
+        weighted = sum(blocks.full[..., :, i, None] * jac[..., i, None, :] for i in range(m))
+        metric = metric + flat.transpose(1, 2) @ weighted.reshape(b, k * m, n)
+    return force, metric
+
+
+def pullback(state: TaskState, out: LeafOutput) -> tuple[Tensor, Tensor]:
+    """One leaf pulled back all the way to the root: ``(f [B, n], M [B, n, n])``."""
+    blocks = _Blocks()
+    blocks.add(*leaf_blocks(state, out), out.diagonal)
+    while state.factored:
+        force, metric = pull_to_parent(state, blocks)
+        state, blocks = state.parent, _Blocks()
+        blocks.add(force, metric, diagonal=False)
+    return pull_to_root(state, blocks)
+
+
+class RMPTree(nn.Module):
+    """A Riemannian-Motion-Policy tree over an ``n``-dimensional configuration space.
+
+    Args:
+        dof: ``n``.
+        eps_rel, eps_abs, max_accel: resolve settings (:func:`rmp_torch.resolve.resolve`).
+    """
+
+    def __init__(self, dof: int, eps_rel: float | None = None, eps_abs: float = 1e-12, max_accel: float | None = 1e3) -> None:
+        super().__init__()
+        self.dof = dof
+        self.eps_rel, self.eps_abs, self.max_accel = eps_rel, eps_abs, max_accel
+        self._names: set[str] = {"root"}
+        self.root = Node("root", None, self)
+
+    # ---- building -------------------------------------------------------------------------
+    def _claim(self, name: str) -> None:
+        if name in self._names:
+            raise ValueError(f"RMP tree already has a node or leaf named '{name}'")
+        self._names.add(name)
+
+    def add_map(self, name: str, task_map: TaskMap) -> Node:
+        """Add a space under the root (configuration space)."""
+        return self.root.add_map(name, task_map)
+
+    def add_leaf(self, name: str, leaf: Leaf) -> Leaf:
+        """Add a leaf on the configuration space itself."""
+        return self.root.add_leaf(name, leaf)
+
+    def nodes(self) -> Iterator[tuple[Node | None, Node]]:
+        """``(parent, node)`` pairs, parents before children (root excluded)."""
+        stack = [(self.root, child) for child in reversed(self.root.children_nodes)]
+        while stack:
+            parent, node = stack.pop()
+            yield parent, node
+            stack.extend((node, child) for child in reversed(node.children_nodes))
+
+    def node(self, name: str) -> Node:
+        for _, node in self.nodes():
+            if node.name == name:
+                return node
+        if name == "root":
+            return self.root
+        raise KeyError(f"no node named '{name}'; nodes: {sorted(n.name for _, n in self.nodes())}")
+
+    def context_spec(self) -> tuple[dict[str, tuple[int | None, ...]], set[str]]:
+        """All context keys the tree reads, with trailing shapes, and the optional ones."""
+        spec: dict[str, tuple[int | None, ...]] = {}
+        optional: set[str] = set()
+        required: set[str] = set()
+        modules = [n.task_map for _, n in self.nodes()] + [leaf for _, n in self.nodes() for leaf in n.leaves.values()]
+        modules += list(self.root.leaves.values())
+        for module in modules:
+            for key, shape in module.context_spec().items():
+                spec[key] = shape
+                (optional if key in module.optional_context() else required).add(key)
+        return spec, optional - required
+
+    # ---- evaluation -----------------------------------------------------------------------
+    def _prepare(self, q: Tensor, qd: Tensor, context: Mapping[str, Tensor] | None) -> tuple[tuple[int, ...], Tensor, Tensor, dict[str, Tensor]]:
+        check_tensor("q", q, (self.dof,))
+        batch = tuple(q.shape[:-1])
+        check_tensor("qd", qd, (self.dof,), batch)
+        if qd.dtype != q.dtype or qd.device != q.device:
+            raise TypeError(f"'qd' must match 'q' in dtype and device ({q.dtype}, {q.device}); got ({qd.dtype}, {qd.device})")
+        b = 1
+        for size in batch:
+            b *= size
+        context = dict(context or {})
+        spec, optional = self.context_spec()
+        flat: dict[str, Tensor] = {}
+        for key, trailing in spec.items():
+            if key not in context:
+                if key in optional:
+                    continue
+                require_key(context, key, "the RMP tree")
+            value = context[key]
+            if isinstance(value, Tensor) and value.dtype == torch.bool:
+                value = value.to(q.dtype)
+            check_tensor(key, value, trailing, batch)
+            if value.dtype != q.dtype or value.device != q.device:
+                raise TypeError(f"context '{key}' must match 'q' in dtype and device ({q.dtype}, {q.device}); got ({value.dtype}, {value.device})")
+            flat[key] = value.reshape(b, *value.shape[len(batch):])
+        return batch, q.reshape(b, self.dof), qd.reshape(b, self.dof), flat
+
+    def forward(self, q: Tensor, qd: Tensor, context: Mapping[str, Tensor] | None = None, keep: bool = False,
+                timings: dict[str, float] | None = None) -> RMPResult:
+        """Evaluate the tree.
+
+        Args:
+            q, qd: ``[*B, n]`` joint positions and velocities.
+            context: ``[*B, ...]`` tensors named by the maps and leaves (goals, stiffness,
+                obstacles, base pose); see :meth:`context_spec`.
+            keep: keep per-node states, leaf outputs and pulled-back leaf terms in the result.
+            timings: if given, accumulates seconds per phase (``fk``, ``maps``, ``leaves``,
+                ``pullback_resolve``); synchronises CUDA between phases.
+        """
+        batch, q, qd, ctx = self._prepare(q, qd, context)
+        clock = _Clock(timings, q.device)
+        states: dict[str, object] = {"root": TaskState.root(q, qd)}
+        for parent, node in self.nodes():
+            states[node.name] = node.task_map(states[parent.name], ctx)
+            clock.lap(node.task_map.stage)
+        outputs: list[tuple[str, str, LeafOutput]] = []
+        for node in [self.root] + [n for _, n in self.nodes()]:
+            for name, leaf in node.leaves.items():
+                outputs.append((name, node.name, leaf(states[node.name], ctx)))
+        clock.lap("leaves")
+        force, metric = self._pullback(states, outputs)
+        qdd = resolve(metric, force, self.eps_rel, self.eps_abs, self.max_accel)
+        clock.lap("pullback_resolve")
+        n = self.dof
+        result = RMPResult(qdd=qdd.reshape(*batch, n), force=force.reshape(*batch, n), metric=metric.reshape(*batch, n, n))
+        if keep:
+            n = self.dof
+            result.states = states
+            result.leaf_outputs = {name: out for name, _, out in outputs}
+            for name, node_name, out in outputs:
+                f_i, m_i = pullback(states[node_name], out)
+                result.leaf_terms[name] = (f_i.reshape(*batch, n), m_i.reshape(*batch, n, n))
+        return result
+
+    def _pullback(self, states: dict[str, object], outputs: list[tuple[str, str, LeafOutput]]) -> tuple[Tensor, Tensor]:
+        """Recursive pullback: leaves → their space, children → parents (reverse order) → root."""
+        blocks: dict[str, _Blocks] = {}
+        for _, node_name, out in outputs:
+            blocks.setdefault(node_name, _Blocks()).add(*leaf_blocks(states[node_name], out), out.diagonal)
+        ref = states["root"].x
+        force = torch.zeros(ref.shape[0], self.dof, dtype=ref.dtype, device=ref.device)
+        metric = torch.zeros(ref.shape[0], self.dof, self.dof, dtype=ref.dtype, device=ref.device)
+        order = [("", self.root)] + [(p.name, n) for p, n in self.nodes()]
+        for parent_name, node in reversed(order):
+            if node.name not in blocks:
+                continue
+            state = states[node.name]
+            if state.factored:
+                f_p, m_p = pull_to_parent(state, blocks.pop(node.name))
+                if parent_name not in blocks:
+                    blocks[parent_name] = _Blocks()
+                blocks[parent_name].add(f_p, m_p, diagonal=False)
+            else:
+                f_r, m_r = pull_to_root(state, blocks.pop(node.name))
+                force, metric = force + f_r, metric + m_r
+        return force, metric
+
+
+class _Clock:
+    """Accumulates wall time per phase into a dict (no-op when the dict is None)."""
+
+    def __init__(self, timings: dict[str, float] | None, device: torch.device) -> None:
+        self.timings, self.device = timings, device
+        self.last = time.perf_counter() if timings is not None else 0.0
+
+    def lap(self, stage: str) -> None:
+        if self.timings is None:
+            return
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + now - self.last
+        self.last = now

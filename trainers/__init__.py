@@ -1,0 +1,1 @@
+"""TorchRL PPO training and evaluation (the training issue builds them)."""
