@@ -95,6 +95,7 @@ class SerialKinematics(nn.Module):
         self.robot = robot
         self.analytical_grad = analytical_grad
         chain = robot.chain()
+        robot.chain(torch.float64)  # build both CPU chains now, not inside a torch.compile trace
         self._frame_indices = [int(i) for i in chain.get_frame_indices(*robot.link_names)]
         base_pos, base_rot = robot.base_pose()
         # The MJCF's own base pose is folded into pytorch-kinematics' output; we undo it so that
@@ -170,7 +171,8 @@ def points_on_links(frames: LinkFrames, link_index: Tensor, local_points: Tensor
         local_points: ``[P, 3]`` (or ``[B, P, 3]``) point coordinates in the carrying link's frame, m.
     """
     rot = frames.rotation[:, link_index]  # [B, P, 3, 3]
-    p = frames.position[:, link_index] + (rot @ local_points[..., None])[..., 0]
+    # einsum batches over the points (P matmuls of [B·3, 3] @ [3]) instead of B·P tiny matmuls
+    p = frames.position[:, link_index] + (torch.einsum("bpij,pj->bpi", rot, local_points) if local_points.dim() == 2 else (rot @ local_points[..., None])[..., 0])
     omega = frames.omega[:, link_index]
     pd = torch.linalg.cross(omega, p) - frames.sum_w_cross_o[:, link_index]
     jdqd = (

@@ -1,0 +1,528 @@
+"""Gradient checks (float64 ``gradcheck`` / ``gradgradcheck``) of every task map, every leaf and the
+whole Jaco RMP-VICES tree.
+
+Inputs checked: ``q``, ``q̇``, base pose, goal pose (position and the 9 entries of the goal rotation
+matrix, treated as free inputs), stiffness, obstacles (sphere centres and radii, plane points and
+normals) and the leaf parameters (``CollisionDamper.eta``, ``JointLimit.lam/sigma/nu_p/nu_d``; they
+are ``nn.Parameter`` with ``requires_grad=False``, so they are passed functionally through
+:func:`torch.func.functional_call`).
+
+Every check is run at a state where the function is smooth (C² for ``gradgradcheck``): the functions
+have kinks at ``ẋ = 0`` (collision metric ``max(−ẋ, 0)``, joint-limit gates ``max(q̇, 0)``), at the
+distance floor, at the joint limits and at the acceleration cap.  :func:`_assert_smooth_tree_state`
+asserts that a tree state is clear of all of them, so a failure of a check is a real bug and not
+a finite difference across a kink.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+import torch
+from torch.autograd import gradcheck, gradgradcheck
+from torch.func import functional_call
+
+from rmp_torch import (
+    CollisionDamper,
+    DifferentiableMap,
+    DistanceToPlanes,
+    DistanceToSpheres,
+    ForwardKinematics,
+    ImpedanceAttractor,
+    JointDamping,
+    JointLimit,
+    JointSpace,
+    LinkOrientation,
+    LinkPoints,
+    OrientationAttractor,
+    SelectCoordinates,
+    TaskState,
+    build_rmp_vices_tree,
+    resolve,
+)
+from rmp_torch.robots import jaco2
+from rmp_torch.tree import pullback
+
+DT = torch.float64
+B = 2
+#: margin by which ẋ (distances) and q̇ (limited joints) stay away from their kinks at 0: far above
+#: what the finite-difference steps (1e-6 on inputs of O(1) Jacobian) move them, so no step crosses a kink
+#: (the control point next to joint 1's axis moves at ~1e-3 m/s only, which limits the margin)
+_KINK_MARGIN = 1e-4
+
+
+def _rand(*shape: int, seed: int, scale: float = 1.0, offset: float = 0.0) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(seed)
+    return offset + scale * (2 * torch.rand(*shape, generator=gen, dtype=DT) - 1)
+
+
+@functools.lru_cache(maxsize=1)
+def _robot():
+    return jaco2(control_point_density=3.0)
+
+
+def _q(batch: int = B) -> torch.Tensor:
+    """Home posture plus a small offset: the limited joints (2, 4, 6) stay well inside their ranges."""
+    home = torch.tensor(_robot().home, dtype=DT)
+    return home + _rand(batch, 7, seed=1, scale=0.3)
+
+
+def _qd(batch: int = B) -> torch.Tensor:
+    """Joint velocities with fixed signs and |q̇| ≥ 0.3 rad/s (clear of the joint-limit gates at 0)."""
+    signs = torch.tensor([1.0, -1.0, 1.0, 1.0, -1.0, 1.0, -1.0], dtype=DT)
+    return signs * (0.3 + 0.5 * _rand(batch, 7, seed=2, scale=0.5, offset=0.5))
+
+
+def _rotation(axis_angle: torch.Tensor) -> torch.Tensor:
+    eye = torch.eye(3, dtype=DT).expand(*axis_angle.shape[:-1], 3, 3)
+    return torch.linalg.matrix_exp(torch.linalg.cross(eye, axis_angle[..., None, :], dim=-1))
+
+
+def _context(batch: int = B) -> dict[str, torch.Tensor]:
+    """Goals, stiffness and one sphere + one plane, placed so that every distance stays > 0.05 m."""
+    return {
+        "goal_position": torch.tensor([0.45, 0.15, 0.35], dtype=DT) + _rand(batch, 3, seed=3, scale=0.05),
+        "goal_rotation": _rotation(torch.tensor([0.3, -0.2, 2.5], dtype=DT) + _rand(batch, 3, seed=4, scale=0.2)),
+        "stiffness_position": _rand(batch, 3, seed=5, scale=50.0, offset=150.0),
+        "stiffness_rotation": _rand(batch, 3, seed=6, scale=50.0, offset=100.0),
+        "sphere_centers": torch.tensor([[0.55, 0.35, 0.45]], dtype=DT) + _rand(batch, 1, 3, seed=7, scale=0.03),
+        "sphere_radii": torch.full((batch, 1), 0.06, dtype=DT),
+        "sphere_mask": torch.ones(batch, 1, dtype=DT),
+        "plane_points": torch.tensor([[0.0, 0.0, -0.05]], dtype=DT).expand(batch, 1, 3).clone(),
+        "plane_normals": torch.tensor([[0.4, -0.1, 1.0]], dtype=DT) + _rand(batch, 1, 3, seed=8, scale=0.05),
+        "plane_mask": torch.ones(batch, 1, dtype=DT),
+    }
+
+
+def _base(batch: int = B) -> tuple[torch.Tensor, torch.Tensor]:
+    return _rand(batch, 3, seed=9, scale=0.05), _rotation(_rand(batch, 3, seed=10, scale=0.1))
+
+
+#: a subset of the control points (one per link 1, 3, 5, 7; the full set is covered by the tree tests)
+_POINT_SUBSET = [0, 5, 9, 13]
+
+
+def _frames_and_points(q: torch.Tensor, qd: torch.Tensor, subset: list[int] | None = _POINT_SUBSET):
+    robot = _robot()
+    cp = robot.control_points
+    idx = slice(None) if subset is None else subset
+    fk = ForwardKinematics(robot)
+    points = LinkPoints(torch.as_tensor(cp.link_index)[idx], torch.as_tensor(cp.local_centers)[idx], torch.as_tensor(cp.radii)[idx])
+    frames = fk(TaskState.root(q, qd), {})
+    return frames, points(frames, {})
+
+
+def _leaf_tensors(state: TaskState, out) -> tuple[torch.Tensor, ...]:
+    del state
+    return tuple(t for t in (out.accel, out.metric, out.force) if t is not None)
+
+
+def _check(fn, inputs: tuple[torch.Tensor, ...], *, second_order: bool = True, fast: bool = False, fast_second: bool = True) -> None:
+    inputs = tuple(x.detach().clone().requires_grad_(True) for x in inputs)
+    assert gradcheck(fn, inputs, fast_mode=fast)
+    if second_order:
+        assert gradgradcheck(fn, inputs, fast_mode=fast_second)
+
+
+# ---------------------------------------------------------------------------------------------
+# task maps
+# ---------------------------------------------------------------------------------------------
+_FRAME_FIELDS = (
+    "rotation", "position", "axis", "qd", "omega", "origin_velocity", "sum_w_cross_o", "sum_u", "sum_u_cross_o", "sum_w_cross_odot",
+)
+
+
+def test_forward_kinematics_q_qd_base_pose() -> None:
+    fk = ForwardKinematics(_robot())
+    base_position, base_rotation = _base()
+
+    def fn(q, qd, pos, rot):
+        frames = fk(TaskState.root(q, qd), {"base_position": pos, "base_rotation": rot})
+        return tuple(getattr(frames, name) for name in _FRAME_FIELDS)
+
+    _check(fn, (_q(), _qd(), base_position, base_rotation))
+
+
+def test_forward_kinematics_default_base() -> None:
+    fk = ForwardKinematics(_robot())
+
+    def fn(q, qd):
+        frames = fk(TaskState.root(q, qd), {})
+        return tuple(getattr(frames, name) for name in _FRAME_FIELDS)
+
+    _check(fn, (_q(), _qd()))
+
+
+def _state_tensors(state: TaskState) -> tuple[torch.Tensor, ...]:
+    jac, jdqd = state.root_jacobian()
+    return state.x, state.xd, jac, jdqd
+
+
+def test_link_points() -> None:
+    robot = _robot()
+    fk = ForwardKinematics(robot)
+    local = torch.tensor([[0.0, 0.02, 0.1], [0.05, 0.0, -0.1], [0.0, -0.03, 0.02], list(robot.ee_offset), [0.01, 0.0, 0.0]])
+    points = LinkPoints([0, 2, 4, 6, 6], local, torch.tensor([0.05, 0.06, 0.07, 0.0, 0.02]))
+
+    def fn(q, qd):
+        return _state_tensors(points(fk(TaskState.root(q, qd), {}), {}))
+
+    _check(fn, (_q(), _qd()))
+
+
+def test_link_orientation() -> None:
+    robot = _robot()
+    fk = ForwardKinematics(robot)
+    ee = LinkOrientation(robot.ee_link_index, torch.as_tensor(robot.ee_rotation_offset))
+    mid = LinkOrientation(3)
+    base_position, base_rotation = _base()
+
+    def fn(q, qd, rot):
+        frames = fk(TaskState.root(q, qd), {"base_position": base_position, "base_rotation": rot})
+        return _state_tensors(ee(frames, {})) + _state_tensors(mid(frames, {}))
+
+    _check(fn, (_q(), _qd(), base_rotation))
+
+
+def test_distance_to_spheres() -> None:
+    ctx = _context()
+    centers = torch.cat([ctx["sphere_centers"], torch.tensor([[[0.1, -0.35, 0.3]]], dtype=DT).expand(B, 1, 3)], dim=1)  # S = 2
+    radii = torch.tensor([[0.06, 0.04]], dtype=DT).expand(B, 2).clone()
+    dist = DistanceToSpheres()
+
+    def fn(q, qd, c, r):
+        _, points = _frames_and_points(q, qd)
+        out = dist(points, {"sphere_centers": c, "sphere_radii": r, "sphere_mask": torch.ones(B, 2, dtype=DT)})
+        return _state_tensors(out) + (out.local_J, out.local_curvature)
+
+    with torch.no_grad():
+        x = fn(_q(), _qd(), centers, radii)[0]
+    assert float(x.min()) > 0.05
+    _check(fn, (_q(), _qd(), centers, radii))
+
+
+def test_distance_to_planes() -> None:
+    ctx = _context()
+    points_ = torch.cat([ctx["plane_points"], torch.tensor([[[0.0, 0.6, 0.0]]], dtype=DT).expand(B, 1, 3)], dim=1)  # L = 2
+    normals = torch.cat([ctx["plane_normals"], torch.tensor([[[0.1, -2.0, 0.2]]], dtype=DT).expand(B, 1, 3)], dim=1)  # not unit
+    dist = DistanceToPlanes()
+
+    def fn(q, qd, p, n):
+        _, points = _frames_and_points(q, qd)
+        out = dist(points, {"plane_points": p, "plane_normals": n, "plane_mask": torch.ones(B, 2, dtype=DT)})
+        return _state_tensors(out) + (out.local_J,)
+
+    with torch.no_grad():
+        x = fn(_q(), _qd(), points_, normals)[0]
+    assert float(x.min()) > 0.05
+    _check(fn, (_q(), _qd(), points_, normals))
+
+
+def test_select_coordinates_and_joint_space() -> None:
+    robot = _robot()
+    fk = ForwardKinematics(robot)
+    ee = LinkPoints([robot.ee_link_index], torch.as_tensor(robot.ee_offset)[None])
+    select_task = SelectCoordinates([2, 0])
+    select_joints = SelectCoordinates([1, 3, 5])
+    joints = JointSpace()
+
+    def fn(q, qd):
+        root = TaskState.root(q, qd)
+        return _state_tensors(select_task(ee(fk(root, {}), {}), {})) + _state_tensors(select_joints(joints(root, {}), {}))
+
+    _check(fn, (_q(), _qd()))
+
+
+def _planar_arm(z: torch.Tensor) -> torch.Tensor:
+    a, b = z[0], z[0] + z[1]
+    return torch.stack([torch.cos(a) + 0.7 * torch.cos(b), torch.sin(a) + 0.7 * torch.sin(b)])
+
+
+def _nonlinear_point_map(p: torch.Tensor) -> torch.Tensor:
+    return torch.stack([(p * p).sum(), torch.sin(3 * p[0]) * p[1] + p[2] ** 3])
+
+
+def test_differentiable_map_on_joint_space() -> None:
+    arm = DifferentiableMap(lambda z: _planar_arm(z[:2]), 2)
+
+    def fn(q, qd):
+        return _state_tensors(arm(TaskState.root(q, qd), {}))
+
+    _check(fn, (_q(), _qd()))
+
+
+def test_differentiable_map_composed_with_link_points() -> None:
+    """A ``DifferentiableMap`` whose parent has a non-identity root Jacobian (chain rule path)."""
+    robot = _robot()
+    fk = ForwardKinematics(robot)
+    ee = LinkPoints([robot.ee_link_index], torch.as_tensor(robot.ee_offset)[None])
+    dmap = DifferentiableMap(_nonlinear_point_map, 2)
+
+    def fn(q, qd):
+        return _state_tensors(dmap(ee(fk(TaskState.root(q, qd), {}), {}), {}))
+
+    _check(fn, (_q(), _qd()))
+
+
+# ---------------------------------------------------------------------------------------------
+# leaves
+# ---------------------------------------------------------------------------------------------
+def test_impedance_attractor() -> None:
+    leaf = ImpedanceAttractor(damping_ratio=0.8, weight=2.0)
+
+    def fn(x, xd, goal, kp):
+        state = TaskState(x=x, xd=xd)
+        return _leaf_tensors(state, leaf(state, {"goal_position": goal, "stiffness_position": kp}))
+
+    ctx = _context()
+    inputs = (_rand(B, 1, 3, seed=11, scale=0.3), _rand(B, 1, 3, seed=12), ctx["goal_position"], ctx["stiffness_position"])
+    _check(fn, inputs, fast_second=False)
+
+
+def test_orientation_attractor() -> None:
+    leaf = OrientationAttractor()
+
+    def fn(rot, omega, goal, kp):
+        state = TaskState(x=rot, xd=omega)
+        return _leaf_tensors(state, leaf(state, {"goal_rotation": goal, "stiffness_rotation": kp}))
+
+    ctx = _context()
+    rot = _rotation(_rand(B, 1, 3, seed=13))
+    _check(fn, (rot, _rand(B, 1, 3, seed=14), ctx["goal_rotation"], ctx["stiffness_rotation"]), fast_second=False)
+
+
+def _distances_and_rates(k: int = 6) -> tuple[torch.Tensor, torch.Tensor]:
+    """A bank ``[B, K, 1]`` of distances in (0.05, 0.6) m and rates of both signs, |ẋ| ≥ 0.1 m/s."""
+    x = 0.325 + _rand(B, k, 1, seed=15, scale=0.275)
+    signs = torch.tensor([-1.0, 1.0] * (k // 2), dtype=DT)[None, :, None]
+    xd = signs * (0.1 + 0.4 * (1 + _rand(B, k, 1, seed=16)) / 2)
+    return x, xd
+
+
+@pytest.mark.parametrize("curvature", [False, True], ids=["plain", "curvature"])
+@pytest.mark.parametrize(
+    "kwargs",
+    [{}, {"cutoff": 0.8}, {"metric_cap": 30.0}],
+    ids=["paper", "cutoff", "saturated"],
+)
+def test_collision_damper(curvature: bool, kwargs: dict) -> None:
+    leaf = CollisionDamper(eta=7.0, curvature=curvature, **kwargs)
+    x, xd = _distances_and_rates()
+    x = x.clone()
+    x[:, 0] = 0.06  # approaching closely: m = ẋ²/x⁴ ≈ 1e2–1e4, saturates for metric_cap = 30
+    eta = leaf.eta.detach().to(DT)  # the parameter is created in the default dtype (float32)
+
+    def fn(x, xd, eta):
+        state = TaskState(x=x, xd=xd)
+        return _leaf_tensors(state, functional_call(leaf, {"eta": eta}, (state, {})))
+
+    _check(fn, (x, xd, eta), fast_second=False)
+
+
+def test_collision_damper_eta_as_trainable_parameter() -> None:
+    """The in-module route: ``eta.requires_grad_(True)`` and a plain backward."""
+    leaf = CollisionDamper(curvature=True).to(DT)
+    leaf.eta.requires_grad_(True)
+    x, xd = _distances_and_rates()
+    out = leaf(TaskState(x=x, xd=xd), {})
+    (out.accel.sum() + out.metric.sum() + out.force.sum()).backward()
+    assert leaf.eta.grad is not None and torch.isfinite(leaf.eta.grad)
+    # ∂/∂η of Σ a + Σ M + Σ f with a = −η ẋ, M free of η, f = m a − ½ (∂m/∂x) ẋ²: Σ −ẋ + Σ −m ẋ
+    with torch.no_grad():
+        m, _, _ = leaf.metric_and_partials(x, xd)
+    assert float(leaf.eta.grad) == pytest.approx(float((-xd).sum() + (-m * xd).sum()), rel=1e-12)
+
+
+def _joint_limit(curvature: bool) -> JointLimit:
+    robot = _robot()
+    # tuned-like values (not the 1e-5 defaults) so that every term has a visible size
+    return JointLimit(torch.as_tensor(robot.joint_lower), torch.as_tensor(robot.joint_upper), torch.as_tensor(robot.limited),
+                      lam=0.5, sigma=0.4, nu_p=2.0, nu_d=1.5, curvature=curvature)
+
+
+_JOINT_LIMIT_PARAMS = ("lam", "sigma", "nu_p", "nu_d")
+
+
+@pytest.mark.parametrize("curvature", [False, True], ids=["plain", "curvature"])
+def test_joint_limit(curvature: bool) -> None:
+    leaf = _joint_limit(curvature)
+    # q near the limits (s ≈ 0.1 / 0.9) and mid-range, all strictly inside
+    lower, upper = leaf.lower, leaf.upper
+    frac = torch.tensor([[0.5, 0.1, 0.5, 0.85, 0.5, 0.4], [0.5, 0.9, 0.5, 0.2, 0.5, 0.6]], dtype=DT)
+    frac = torch.cat([frac, torch.full((B, 1), 0.5, dtype=DT)], dim=1)
+    q = torch.where(leaf.limited, lower + frac * (upper - lower), _q())
+    params = tuple(getattr(leaf, name).detach().to(DT) for name in _JOINT_LIMIT_PARAMS)
+
+    def fn(q, qd, *params):
+        state = TaskState(x=q[:, None], xd=qd[:, None])
+        return _leaf_tensors(state, functional_call(leaf, dict(zip(_JOINT_LIMIT_PARAMS, params, strict=True)), (state, {})))
+
+    _check(fn, (q, _qd(), *params), fast_second=False)
+
+
+def test_joint_limit_parameters_as_trainable() -> None:
+    leaf = _joint_limit(curvature=True).to(DT)
+    for name in _JOINT_LIMIT_PARAMS:
+        getattr(leaf, name).requires_grad_(True)
+    out = leaf(TaskState(x=_q()[:, None], xd=_qd()[:, None]), {})
+    (out.accel.sum() + out.metric.sum() + out.force.sum()).backward()
+    for name in _JOINT_LIMIT_PARAMS:
+        grad = getattr(leaf, name).grad
+        assert grad is not None and bool(torch.isfinite(grad)) and float(grad) != 0.0, name
+
+
+def test_joint_damping_with_posture() -> None:
+    leaf = JointDamping(damping=1.3, stiffness=4.0, weight=0.1, posture_key="posture")
+
+    def fn(q, qd, posture):
+        state = TaskState(x=q[:, None], xd=qd[:, None])
+        return _leaf_tensors(state, leaf(state, {"posture": posture}))
+
+    _check(fn, (_q(), _qd(), _rand(B, 7, seed=17, offset=3.0)), fast_second=False)
+
+
+# ---- the hand-written GDS partials agree with autograd ---------------------------------------
+@pytest.mark.parametrize("kwargs", [{}, {"cutoff": 0.8}, {"metric_cap": 30.0}], ids=["paper", "cutoff", "saturated"])
+def test_collision_damper_closed_form_partials_match_autograd(kwargs: dict) -> None:
+    leaf = CollisionDamper(**kwargs)
+    x, xd = _distances_and_rates()
+    x, xd = x.clone().requires_grad_(True), xd.clone().requires_grad_(True)
+    m, dm_dx, dm_dxd = leaf.metric_and_partials(x, xd)
+    gx, gxd = torch.autograd.grad(m.sum(), (x, xd))
+    torch.testing.assert_close(dm_dx, gx, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(dm_dxd, gxd, rtol=1e-10, atol=1e-12)
+
+
+def test_joint_limit_curvature_terms_match_autograd() -> None:
+    """``M = G + ½ q̇ ∂G/∂q̇`` and ``f = G a − ½ (∂G/∂q) q̇²`` with the partials of the plain metric by autograd."""
+    plain, gds = _joint_limit(False), _joint_limit(True)
+    q, qd = _q().requires_grad_(True), _qd().requires_grad_(True)
+    out = plain(TaskState(x=q[:, None], xd=qd[:, None]), {})
+    dg_dq, dg_dqd = torch.autograd.grad(out.metric.sum(), (q, qd))  # G is diagonal, G_ii depends on (q_i, q̇_i) only
+    expected_metric = out.metric + 0.5 * qd[:, None] * dg_dqd[:, None]
+    expected_force = out.metric * out.accel - 0.5 * dg_dq[:, None] * qd[:, None] ** 2
+    got = gds(TaskState(x=q[:, None], xd=qd[:, None]), {})
+    torch.testing.assert_close(got.metric, expected_metric, rtol=1e-10, atol=1e-14)
+    torch.testing.assert_close(got.force, expected_force, rtol=1e-10, atol=1e-14)
+
+
+# ---------------------------------------------------------------------------------------------
+# resolve and pullback
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("max_accel", [None, 1.0], ids=["uncapped", "cap-active"])
+def test_resolve(max_accel: float | None) -> None:
+    a = _rand(B, 7, 7, seed=18)
+    metric = a @ a.transpose(-1, -2) + 0.5 * torch.eye(7, dtype=DT)
+    force = _rand(B, 7, seed=19, scale=5.0)
+    if max_accel is not None:
+        assert float(torch.linalg.solve(metric, force).norm(dim=-1).min()) > 1.5 * max_accel
+
+    def fn(m, f):
+        return resolve(0.5 * (m + m.transpose(-1, -2)), f, max_accel=max_accel)
+
+    _check(fn, (metric, force))
+
+
+def test_pullback_of_factored_distance_leaf() -> None:
+    """``pullback`` through the factored path (distance → control point → root)."""
+    leaf = CollisionDamper(curvature=True)
+    dist = DistanceToSpheres()
+    ctx = _context()
+
+    def fn(q, qd, centers):
+        _, points = _frames_and_points(q, qd)
+        state = dist(points, {"sphere_centers": centers, "sphere_radii": ctx["sphere_radii"]})
+        return pullback(state, leaf(state, {}))
+
+    q, qd = _q(), _qd()
+    _assert_smooth_tree_state(q, qd, {**ctx, "sphere_centers": ctx["sphere_centers"]})
+    _check(fn, (q, qd, ctx["sphere_centers"]))
+
+
+# ---------------------------------------------------------------------------------------------
+# the whole Jaco RMP-VICES tree
+# ---------------------------------------------------------------------------------------------
+_CONTEXT_INPUTS = (
+    "goal_position", "goal_rotation", "stiffness_position", "stiffness_rotation",
+    "sphere_centers", "sphere_radii", "plane_points", "plane_normals", "base_position", "base_rotation",
+)
+
+
+def _tree(curvature: bool):
+    joint_limit = {"lam": 0.5, "sigma": 0.4, "nu_p": 2.0, "nu_d": 1.5, "curvature": curvature}
+    return build_rmp_vices_tree(_robot(), collision={"eta": 7.0, "curvature": curvature}, joint_limit=joint_limit, max_accel=None)
+
+
+def _leaf_parameters(tree) -> dict[str, torch.Tensor]:
+    params = {name: p.detach().to(DT) for name, p in tree.named_parameters()}
+    leaf_names = {name.rsplit(".", 1)[-1] for name in params}
+    assert leaf_names == {"eta", *_JOINT_LIMIT_PARAMS}, leaf_names
+    assert sum(name.endswith(".eta") for name in params) == 2  # sphere and plane dampers
+    return params
+
+
+def _full_context(batch: int) -> dict[str, torch.Tensor]:
+    ctx = _context(batch)
+    ctx["base_position"], ctx["base_rotation"] = _base(batch)
+    return ctx
+
+
+def _assert_smooth_tree_state(q: torch.Tensor, qd: torch.Tensor, ctx: dict[str, torch.Tensor]) -> None:
+    """The state is clear of every kink of the tree: distances > floor, ẋ ≠ 0, q inside limits, q̇ ≠ 0."""
+    with torch.no_grad():
+        result = _tree(False)(q, qd, ctx, keep=True)
+        for node in ("sphere_distances", "plane_distances"):
+            state = result.states[node]
+            assert float(state.x.min()) > 0.05, node
+            # entries whose ẋ is identically zero (a control point on joint 0's axis, which never moves)
+            # are smooth; every other rate must be clear of the kink of max(−ẋ, 0) at 0
+            jac, _ = state.root_jacobian()
+            moving = jac.abs().amax(dim=(-1, -2)) > 1e-12
+            assert float(state.xd[..., 0].abs()[moving].min()) > _KINK_MARGIN, node
+            assert float(state.xd[..., 0].abs()[~moving].max(initial=0.0)) == 0.0, node
+        robot = _robot()
+        limited = torch.as_tensor(robot.limited)
+        lower, upper = torch.as_tensor(robot.joint_lower)[limited], torch.as_tensor(robot.joint_upper)[limited]
+        assert bool(((q[:, limited] > lower + 0.1) & (q[:, limited] < upper - 0.1)).all())
+        assert float(qd[:, limited].abs().min()) > _KINK_MARGIN
+
+
+def _tree_fn(tree, names: tuple[str, ...], fixed: dict[str, torch.Tensor], param_names: tuple[str, ...]):
+    """``(q, q̇, *context inputs, *leaf parameters) ↦ (q̈, f, M)`` of the tree."""
+    def fn(q, qd, *args):
+        ctx = dict(fixed)
+        ctx.update(zip(names, args[: len(names)], strict=True))
+        params = dict(zip(param_names, args[len(names):], strict=True))
+        result = functional_call(tree, params, (q, qd, ctx))
+        return result.qdd, result.force, result.metric
+
+    return fn
+
+
+@pytest.mark.parametrize("curvature", [False, True], ids=["plain", "curvature"])
+def test_rmp_vices_tree_gradcheck(curvature: bool) -> None:
+    """First order, every input at once: q, q̇, goal pose, stiffness, obstacles, base pose, leaf parameters."""
+    tree = _tree(curvature)
+    ctx = _full_context(B)
+    q, qd = _q(B), _qd(B)
+    _assert_smooth_tree_state(q, qd, ctx)
+    params = _leaf_parameters(tree)
+    fixed = {k: v for k, v in ctx.items() if k not in _CONTEXT_INPUTS}
+    fn = _tree_fn(tree, _CONTEXT_INPUTS, fixed, tuple(params))
+    inputs = (q, qd, *(ctx[k] for k in _CONTEXT_INPUTS), *params.values())
+    _check(fn, inputs, second_order=False)
+
+
+@pytest.mark.parametrize("curvature", [False, True], ids=["plain", "curvature"])
+def test_rmp_vices_tree_gradgradcheck(curvature: bool) -> None:
+    """Second order (B = 1, fast mode), every input at once."""
+    tree = _tree(curvature)
+    ctx = _full_context(1)
+    q, qd = _q(1), _qd(1)
+    _assert_smooth_tree_state(q, qd, ctx)
+    params = _leaf_parameters(tree)
+    fixed = {k: v for k, v in ctx.items() if k not in _CONTEXT_INPUTS}
+    fn = _tree_fn(tree, _CONTEXT_INPUTS, fixed, tuple(params))
+    inputs = tuple(x.detach().clone().requires_grad_(True) for x in (q, qd, *(ctx[k] for k in _CONTEXT_INPUTS), *params.values()))
+    assert gradgradcheck(fn, inputs, fast_mode=True)
