@@ -156,6 +156,16 @@ class LinkPoints(TaskMap):
         self.register_buffer("local_points", local_points, persistent=False)
         self.register_buffer("radii", radii, persistent=False)
 
+    @classmethod
+    def on_frames(cls, robot: SerialRobot, frames: Sequence[str], local_points: Tensor, radii: Tensor | None = None) -> LinkPoints:
+        """Points given in named frames (link bodies or the EE site); unknown names raise ``KeyError`` listing valid ones."""
+        local = torch.as_tensor(local_points, dtype=torch.float64).reshape(-1, 3).clone()
+        site_rot = torch.as_tensor(robot.ee_rotation_offset)
+        for i, name in enumerate(frames):
+            if name == robot.ee_site:  # site coordinates → coordinates of the carrying link
+                local[i] = torch.as_tensor(robot.ee_offset) + site_rot @ local[i]
+        return cls([robot.link_index(name) for name in frames], local, radii)
+
     def forward(self, parent: LinkFrames, context: dict[str, Tensor]) -> TaskState:
         dtype = parent.position.dtype
         pts = points_on_links(parent, self.link_index, self.local_points.to(dtype))
@@ -172,6 +182,13 @@ class LinkOrientation(TaskMap):
         self.link = int(link)
         offset = torch.eye(3, dtype=torch.float64) if rotation_offset is None else torch.as_tensor(rotation_offset, dtype=torch.float64)
         self.register_buffer("rotation_offset", offset, persistent=False)
+
+    @classmethod
+    def of_frame(cls, robot: SerialRobot, frame: str) -> LinkOrientation:
+        """Orientation of a link body or of the EE site, by name (``KeyError`` lists valid names)."""
+        if frame == robot.ee_site:
+            return cls(robot.ee_link_index, torch.as_tensor(robot.ee_rotation_offset))
+        return cls(robot.link_index(frame))
 
     def forward(self, parent: LinkFrames, context: dict[str, Tensor]) -> TaskState:
         rot, omega, jac, jdqd = link_orientation(parent, self.link, self.rotation_offset.to(parent.rotation.dtype))

@@ -47,9 +47,9 @@ def build_rmp_vices_tree(
     """
     tree = RMPTree(robot.dof, **tree_kwargs)
     fk = tree.add_map("fk", ForwardKinematics(robot))
-    ee = fk.add_map("ee_position", LinkPoints([robot.ee_link_index], torch.as_tensor(robot.ee_offset)[None]))
+    ee = fk.add_map("ee_position", LinkPoints.on_frames(robot, [robot.ee_site], torch.zeros(1, 3)))
     ee.add_leaf("ee_attractor", ImpedanceAttractor())
-    rot = fk.add_map("ee_rotation", LinkOrientation(robot.ee_link_index, torch.as_tensor(robot.ee_rotation_offset)))
+    rot = fk.add_map("ee_rotation", LinkOrientation.of_frame(robot, robot.ee_site))
     rot.add_leaf("ee_orientation", OrientationAttractor())
     if spheres or planes:
         cp = robot.control_points

@@ -96,6 +96,17 @@ class SerialRobot:
         body = self.model.body(int(self.model.site(self.ee_site).bodyid[0])).name
         return self.link_names.index(body)
 
+    def link_index(self, name: str) -> int:
+        """Index in :attr:`link_names` of a moving link, given its body name (or the EE site's name).
+
+        Raises ``KeyError`` naming the frame and listing the valid names.
+        """
+        if name == self.ee_site:
+            return self.ee_link_index
+        if name not in self.link_names:
+            raise KeyError(f"unknown frame '{name}'; valid frames: {[*self.link_names, self.ee_site]}")
+        return self.link_names.index(name)
+
     @cached_property
     def ee_offset(self) -> np.ndarray:
         """``[3]`` end-effector site position in its link's frame, m."""
