@@ -8,10 +8,14 @@ import torch
 from torch import Tensor
 
 
-def check_tensor(name: str, value: object, trailing: Sequence[int | None], batch: Sequence[int] | None = None) -> Tensor:
+def check_tensor(name: str, value: object, trailing: Sequence[int | str | None], batch: Sequence[int] | None = None,
+                 sizes: dict[str, tuple[int, str]] | None = None) -> Tensor:
     """Check that ``value`` is a floating tensor of shape ``[*batch, *trailing]`` with finite entries.
 
-    ``None`` in ``trailing`` accepts any size.  Raises ``TypeError`` / ``ValueError`` naming ``name``.
+    ``None`` in ``trailing`` accepts any size.  A string is a named size: the first tensor that
+    uses it binds it in ``sizes`` (name → (size, key)), later ones must agree (e.g. the number of
+    spheres shared by ``sphere_centers``, ``sphere_radii`` and ``sphere_mask``).
+    Raises ``TypeError`` / ``ValueError`` naming ``name``.
     """
     if not isinstance(value, Tensor):
         raise TypeError(f"'{name}' must be a torch.Tensor, got {type(value).__name__}")
@@ -19,12 +23,21 @@ def check_tensor(name: str, value: object, trailing: Sequence[int | None], batch
         raise TypeError(f"'{name}' must be a floating-point tensor, got dtype {value.dtype}")
     trailing = tuple(trailing)
     shape = tuple(value.shape)
-    ok = len(shape) >= len(trailing) and all(t is None or s == t for s, t in zip(shape[len(shape) - len(trailing):], trailing))
+    tail = shape[len(shape) - len(trailing):] if len(shape) >= len(trailing) else ()
+    ok = len(shape) >= len(trailing) and all(t is None or isinstance(t, str) or s == t for s, t in zip(tail, trailing))
     if batch is not None:
         ok = ok and shape[: len(shape) - len(trailing)] == tuple(batch)
     if not ok:
         want = [*(batch if batch is not None else ["*B"]), *("?" if t is None else t for t in trailing)]
         raise ValueError(f"'{name}' must have shape [{', '.join(map(str, want))}], got {list(shape)}")
+    if sizes is not None:
+        for size, symbol in zip(tail, trailing):
+            if not isinstance(symbol, str):
+                continue
+            if symbol in sizes and sizes[symbol][0] != size:
+                bound, other = sizes[symbol]
+                raise ValueError(f"'{name}' has {size} entries along '{symbol}' but '{other}' has {bound}; they must agree")
+            sizes.setdefault(symbol, (size, name))
     if value.is_floating_point() and not bool(torch.isfinite(value).all()):
         raise ValueError(f"'{name}' contains NaN or inf")
     return value

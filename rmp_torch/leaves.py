@@ -16,9 +16,17 @@ from torch import Tensor, nn
 
 from rmp_torch.state import TaskState
 
-#: Stiffness below this is treated as zero inside ``sqrt`` (keeps the gradient of
-#: ``K_d = 2√K_p`` finite at ``K_p = 0``).
+#: Below this stiffness ``√K_p`` is linearised (keeps the gradient of ``K_d = 2√K_p`` finite at 0).
 _STIFFNESS_FLOOR = 1e-12
+
+
+def _constant(value: float) -> nn.Parameter:
+    """A leaf constant as a float64 parameter that does not require grad by default.
+
+    float64 so that float64 evaluations use the exact value (``.to(x)`` casts for float32 runs);
+    a parameter so that a user can learn it with ``requires_grad_(True)``.
+    """
+    return nn.Parameter(torch.tensor(float(value), dtype=torch.float64), requires_grad=False)
 
 
 class LeafOutput(NamedTuple):
@@ -38,7 +46,7 @@ class Leaf(nn.Module):
 
     stage: str = "leaves"
 
-    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
         return {}
 
     def optional_context(self) -> set[str]:
@@ -46,8 +54,14 @@ class Leaf(nn.Module):
 
 
 def critical_damping(stiffness: Tensor, damping_ratio: float | Tensor = 1.0) -> Tensor:
-    """``K_d = 2 ζ √K_p`` (unit mass), with a floor that keeps the gradient finite at ``K_p = 0``."""
-    return 2.0 * damping_ratio * torch.sqrt(torch.clamp(stiffness, min=_STIFFNESS_FLOOR))
+    """``K_d = 2 ζ √K_p`` (unit mass); exactly 0 at ``K_p = 0``.
+
+    Below ``_STIFFNESS_FLOOR`` the square root is replaced by the line ``K_p / √floor`` (continuous
+    at the floor), so the gradient stays finite (≤ 1/√floor) instead of √'s infinite slope at 0.
+    """
+    root = torch.sqrt(torch.clamp(stiffness, min=_STIFFNESS_FLOOR))
+    below = torch.clamp(stiffness, min=0.0) / _STIFFNESS_FLOOR**0.5
+    return 2.0 * damping_ratio * torch.where(stiffness > _STIFFNESS_FLOOR, root, below)
 
 
 def orientation_error(rotation: Tensor, goal: Tensor) -> Tensor:
@@ -72,7 +86,7 @@ class ImpedanceAttractor(Leaf):
         self.goal_key, self.stiffness_key = goal_key, stiffness_key
         self.damping_ratio, self.weight = damping_ratio, weight
 
-    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
         return {self.goal_key: (3,), self.stiffness_key: (3,)}
 
     def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
@@ -93,7 +107,7 @@ class OrientationAttractor(Leaf):
         self.goal_key, self.stiffness_key = goal_key, stiffness_key
         self.damping_ratio, self.weight = damping_ratio, weight
 
-    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
         return {self.goal_key: (3, 3), self.stiffness_key: (3,)}
 
     def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
@@ -125,7 +139,7 @@ class CollisionDamper(Leaf):
         super().__init__()
         if distance_floor <= 0 or metric_cap <= 0 or (cutoff is not None and cutoff <= 0):
             raise ValueError("CollisionDamper: 'distance_floor', 'metric_cap' and 'cutoff' must be positive")
-        self.eta = nn.Parameter(torch.tensor(float(eta)), requires_grad=False)
+        self.eta = _constant(eta)
         self.distance_floor, self.metric_cap, self.cutoff, self.curvature = distance_floor, metric_cap, cutoff, curvature
 
     def metric_and_partials(self, x: Tensor, xd: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -184,10 +198,10 @@ class JointLimit(Leaf):
         self.register_buffer("lower", lower, persistent=False)
         self.register_buffer("upper", upper, persistent=False)
         self.register_buffer("limited", limited, persistent=False)
-        self.lam = nn.Parameter(torch.tensor(float(lam)), requires_grad=False)
-        self.sigma = nn.Parameter(torch.tensor(float(sigma)), requires_grad=False)
-        self.nu_p = nn.Parameter(torch.tensor(float(nu_p)), requires_grad=False)
-        self.nu_d = nn.Parameter(torch.tensor(float(nu_d)), requires_grad=False)
+        self.lam = _constant(lam)
+        self.sigma = _constant(sigma)
+        self.nu_p = _constant(nu_p)
+        self.nu_d = _constant(nu_d)
         self.b_min, self.curvature = b_min, curvature
 
     def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
@@ -230,7 +244,7 @@ class JointDamping(Leaf):
         self.damping, self.stiffness, self.weight, self.posture_key = damping, stiffness, weight, posture_key
         self.register_buffer("posture", None if posture is None else torch.as_tensor(posture, dtype=torch.float64), persistent=False)
 
-    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
         return {} if self.posture_key is None else {self.posture_key: (None,)}
 
     def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:

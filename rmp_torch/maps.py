@@ -29,12 +29,13 @@ def _safe_norm(v: Tensor) -> Tensor:
 
 
 class TaskMap(nn.Module):
-    """Base class.  ``context_spec`` maps context keys to their trailing shape (``None`` = any size)."""
+    """Base class.  ``context_spec`` maps context keys to their trailing shape (``None`` = any size,
+    a string = a named size that must agree across keys, see :func:`rmp_torch.checks.check_tensor`)."""
 
     #: which benchmark stage the map's cost belongs to
     stage: str = "maps"
 
-    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
         return {}
 
     def optional_context(self) -> set[str]:
@@ -123,7 +124,7 @@ class ForwardKinematics(TaskMap):
         self.register_buffer("default_base_position", torch.as_tensor(pos), persistent=False)
         self.register_buffer("default_base_rotation", torch.as_tensor(rot), persistent=False)
 
-    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
+    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
         return {self.base_position_key: (3,), self.base_rotation_key: (3, 3)}
 
     def optional_context(self) -> set[str]:
@@ -167,6 +168,10 @@ class LinkPoints(TaskMap):
         return cls([robot.link_index(name) for name in frames], local, radii)
 
     def forward(self, parent: LinkFrames, context: dict[str, Tensor]) -> TaskState:
+        if not getattr(self, "_checked", False):  # once: a host sync per call would stall CUDA
+            if len(self.link_index) and not 0 <= int(self.link_index.min()) <= int(self.link_index.max()) < parent.dof:
+                raise ValueError(f"LinkPoints 'link_index' must lie in [0, {parent.dof}), got {self.link_index.tolist()}")
+            self._checked = True
         dtype = parent.position.dtype
         pts = points_on_links(parent, self.link_index, self.local_points.to(dtype))
         return TaskState(
@@ -211,8 +216,9 @@ class DistanceToSpheres(TaskMap):
         super().__init__()
         self.centers_key, self.radii_key, self.mask_key = centers_key, radii_key, mask_key
 
-    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
-        return {self.centers_key: (None, 3), self.radii_key: (None,), self.mask_key: (None,)}
+    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
+        count = f"number of spheres ({self.centers_key})"
+        return {self.centers_key: (count, 3), self.radii_key: (count,), self.mask_key: (count,)}
 
     def optional_context(self) -> set[str]:
         return {self.mask_key}
@@ -224,7 +230,7 @@ class DistanceToSpheres(TaskMap):
         diff = parent.x[:, :, None, :] - centers[:, None, :, :]  # [B, P, S, 3]
         dist = _safe_norm(diff)
         normal = diff / dist[..., None]
-        x = dist - radii[:, None, :] - parent.extras.get("radius", torch.zeros(p_count).to(dist))[None, :, None]
+        x = dist - radii[:, None, :] - _radius(parent)[None, :, None]
         pd = parent.xd[:, :, None, :]
         n_pd = (normal * pd).sum(-1)
         curvature = ((pd * pd).sum(-1) - n_pd**2) / dist  # J̇_x ẋ_p of the distance itself
@@ -247,8 +253,9 @@ class DistanceToPlanes(TaskMap):
         super().__init__()
         self.points_key, self.normals_key, self.mask_key = points_key, normals_key, mask_key
 
-    def context_spec(self) -> dict[str, tuple[int | None, ...]]:
-        return {self.points_key: (None, 3), self.normals_key: (None, 3), self.mask_key: (None,)}
+    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
+        count = f"number of planes ({self.points_key})"
+        return {self.points_key: (count, 3), self.normals_key: (count, 3), self.mask_key: (count,)}
 
     def optional_context(self) -> set[str]:
         return {self.mask_key}
@@ -258,7 +265,7 @@ class DistanceToPlanes(TaskMap):
         normals = context[self.normals_key]
         normals = normals / _safe_norm(normals)[..., None]
         b, p_count, l_count = parent.batch, parent.size, points.shape[1]
-        radius = parent.extras.get("radius", torch.zeros(p_count).to(points))
+        radius = _radius(parent)
         x = torch.einsum("blk,bplk->bpl", normals, parent.x[:, :, None, :] - points[:, None]) - radius[None, :, None]
         xd = torch.einsum("blk,bpk->bpl", normals, parent.xd)
         mask = _bank_mask(context.get(self.mask_key), parent.mask, b, p_count, l_count, x.device)
@@ -266,6 +273,12 @@ class DistanceToPlanes(TaskMap):
             x=x.reshape(b, -1, 1), xd=xd.reshape(b, -1, 1), mask=mask,
             parent=parent, local_J=normals[:, None, :, None, :].expand(b, p_count, l_count, 1, 3), local_curvature=torch.zeros_like(x)[..., None],
         )
+
+
+def _radius(points: TaskState) -> Tensor:
+    """``[P]`` control-sphere radii of a points space (zeros for bare points)."""
+    radius = points.extras.get("radius")
+    return radius if radius is not None else torch.zeros(points.size, dtype=points.xd.dtype, device=points.xd.device)
 
 
 def _bank_mask(obstacle_mask: Tensor | None, point_mask: Tensor | None, b: int, p: int, s: int, device: torch.device) -> Tensor | None:

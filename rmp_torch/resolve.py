@@ -27,7 +27,8 @@ def resolve(metric: Tensor, force: Tensor, eps_rel: float | None = None, eps_abs
     """``q̈ [B, n]`` from the root metric ``M [B, n, n]`` and force ``f [B, n]``."""
     n = metric.shape[-1]
     eps_rel = default_eps_rel(metric.dtype) if eps_rel is None else eps_rel
-    eps = eps_rel * torch.diagonal(metric, dim1=-2, dim2=-1).sum(-1) / n + eps_abs  # [B]
+    # |tr| keeps ε positive for an (invalid) metric with a negative trace
+    eps = eps_rel * torch.diagonal(metric, dim1=-2, dim2=-1).sum(-1).abs() / n + eps_abs  # [B]
     eye = torch.eye(n, dtype=metric.dtype, device=metric.device)
     regularised = metric + eps[:, None, None] * eye
     chol, info = torch.linalg.cholesky_ex(regularised)

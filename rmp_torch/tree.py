@@ -228,9 +228,9 @@ class RMPTree(nn.Module):
             return self.root
         raise KeyError(f"no node named '{name}'; nodes: {sorted(n.name for _, n in self.nodes())}")
 
-    def context_spec(self) -> tuple[dict[str, tuple[int | None, ...]], set[str]]:
+    def context_spec(self) -> tuple[dict[str, tuple[int | str | None, ...]], set[str]]:
         """All context keys the tree reads, with trailing shapes, and the optional ones."""
-        spec: dict[str, tuple[int | None, ...]] = {}
+        spec: dict[str, tuple[int | str | None, ...]] = {}
         optional: set[str] = set()
         required: set[str] = set()
         modules = [n.task_map for _, n in self.nodes()] + [leaf for _, n in self.nodes() for leaf in n.leaves.values()]
@@ -254,6 +254,7 @@ class RMPTree(nn.Module):
         context = dict(context or {})
         spec, optional = self.context_spec()
         flat: dict[str, Tensor] = {}
+        sizes: dict[str, tuple[int, str]] = {}
         for key, trailing in spec.items():
             if key not in context:
                 if key in optional:
@@ -262,7 +263,7 @@ class RMPTree(nn.Module):
             value = context[key]
             if isinstance(value, Tensor) and value.dtype == torch.bool:
                 value = value.to(q.dtype)
-            check_tensor(key, value, trailing, batch)
+            check_tensor(key, value, trailing, batch, sizes)
             if value.dtype != q.dtype or value.device != q.device:
                 raise TypeError(f"context '{key}' must match 'q' in dtype and device ({q.dtype}, {q.device}); got ({value.dtype}, {value.device})")
             flat[key] = value.reshape(b, *value.shape[len(batch):])

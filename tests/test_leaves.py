@@ -86,9 +86,12 @@ def test_impedance_attractor_damping_ratio_and_weight() -> None:
 def test_critical_damping_values() -> None:
     kp = torch.tensor([0.0, 1e-14, 1.0, 4.0, 100.0], dtype=DT)
     kd = critical_damping(kp)
-    # 2√K_p, with the documented floor 1e-12 inside the square root
-    np.testing.assert_allclose(kd.numpy(), 2.0 * np.sqrt(np.maximum(kp.numpy(), 1e-12)), rtol=1e-15)
-    # zero stiffness: negligible (≤ 2e-6) but finite damping, finite gradient
+    # 2√K_p above the documented floor 1e-12, the line 2 K_p/√1e-12 below it (exactly 0 at 0)
+    k = kp.numpy()
+    want = np.where(k > 1e-12, 2.0 * np.sqrt(np.maximum(k, 1e-12)), 2.0 * k / 1e-6)
+    np.testing.assert_allclose(kd.numpy(), want, rtol=1e-15)
+    assert kd[0] == 0.0
+    # zero stiffness: finite gradient
     kp0 = torch.zeros(3, dtype=DT, requires_grad=True)
     critical_damping(kp0).sum().backward()
     assert torch.isfinite(kp0.grad).all()
