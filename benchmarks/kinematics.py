@@ -36,6 +36,26 @@ def median_seconds(fn, repeats: int) -> float:
     return sorted(samples)[len(samples) // 2]
 
 
+def make_paths(kin: SerialKinematics, q: torch.Tensor, qd: torch.Tensor, link_index: torch.Tensor, local: torch.Tensor):
+    """The two ways to get ``(J [B, P, 3, n], J̇q̇ [B, P, 3])`` for points on links."""
+
+    def analytic() -> tuple[torch.Tensor, torch.Tensor]:
+        pts = points_on_links(kin(q, qd), link_index, local)
+        return pts.jacobian, pts.jdot_qdot
+
+    def positions(qq: torch.Tensor) -> torch.Tensor:
+        rotation, position = kin.link_transforms(qq)
+        return position[:, link_index] + torch.einsum("bpij,pj->bpi", rotation[:, link_index], local)
+
+    def forward_ad() -> tuple[torch.Tensor, torch.Tensor]:
+        eye = torch.eye(q.shape[-1], dtype=q.dtype)
+        columns = [jvp(positions, (q,), (eye[j].expand_as(q),))[1] for j in range(q.shape[-1])]
+        _, jdqd = jvp(lambda z: jvp(positions, (z,), (qd,))[1], (q,), (qd,))
+        return torch.stack(columns, dim=-1), jdqd
+
+    return analytic, forward_ad
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
@@ -51,19 +71,7 @@ def main() -> None:
         q, qd = random_joint_state(robot, batch, torch.Generator().manual_seed(0), torch.float32)
         local32 = local.float()
 
-        def analytic() -> tuple[torch.Tensor, torch.Tensor]:
-            pts = points_on_links(kin(q, qd), link_index, local32)
-            return pts.jacobian, pts.jdot_qdot
-
-        def positions(qq: torch.Tensor) -> torch.Tensor:
-            rotation, position = kin.link_transforms(qq)
-            return position[:, link_index] + torch.einsum("bpij,pj->bpi", rotation[:, link_index], local32)
-
-        def forward_ad() -> tuple[torch.Tensor, torch.Tensor]:
-            eye = torch.eye(robot.dof, dtype=q.dtype)
-            columns = [jvp(positions, (q,), (eye[j].expand_as(q),))[1] for j in range(robot.dof)]
-            _, jdqd = jvp(lambda z: jvp(positions, (z,), (qd,))[1], (q,), (qd,))
-            return torch.stack(columns, dim=-1), jdqd
+        analytic, forward_ad = make_paths(kin, q, qd, link_index, local32)
 
         repeats = 5 if args.quick else 20
         t_an = median_seconds(analytic, repeats)

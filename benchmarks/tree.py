@@ -72,8 +72,10 @@ def main() -> None:
             results[f"us_per_env_b{batch}_{tag}"] = round(us_env, 3)
             rows.append((tag, batch, seconds * 1e3, us_env, split))
         if args.quick and dtype == torch.float32:
-            q, qd, ctx = random_context(robot, 1024, torch.Generator().manual_seed(args.seed), torch.float64, base_position=(0.1, -0.2, 0.3))
-            results["us_per_env_b1024_f64"] = round(time_call(lambda: tree(q, qd, ctx), 3) / 1024 * 1e6, 3)
+            q, qd, ctx = random_context(
+                robot, 1024, torch.Generator().manual_seed(args.seed), torch.float64, base_position=(0.1, -0.2, 0.3)
+            )
+            results["us_per_env_b1024_f64"] = round(time_call(lambda q=q, qd=qd, ctx=ctx: tree(q, qd, ctx), 3) / 1024 * 1e6, 3)
 
     # baseline: the same tree, one state at a time, in a Python loop (per-env time)
     q, qd, ctx = random_context(robot, loop_states, torch.Generator().manual_seed(args.seed), torch.float32, base_position=(0.1, -0.2, 0.3))

@@ -8,8 +8,13 @@ import torch
 from torch import Tensor
 
 
-def check_tensor(name: str, value: object, trailing: Sequence[int | str | None], batch: Sequence[int] | None = None,
-                 sizes: dict[str, tuple[int, str]] | None = None) -> Tensor:
+def check_tensor(
+    name: str,
+    value: object,
+    trailing: Sequence[int | str | None],
+    batch: Sequence[int] | None = None,
+    sizes: dict[str, tuple[int, str]] | None = None,
+) -> Tensor:
     """Check that ``value`` is a floating tensor of shape ``[*batch, *trailing]`` with finite entries.
 
     ``None`` in ``trailing`` accepts any size.  A string is a named size: the first tensor that
@@ -23,7 +28,7 @@ def check_tensor(name: str, value: object, trailing: Sequence[int | str | None],
         raise TypeError(f"'{name}' must be a floating-point tensor, got dtype {value.dtype}")
     trailing = tuple(trailing)
     shape = tuple(value.shape)
-    tail = shape[len(shape) - len(trailing):] if len(shape) >= len(trailing) else ()
+    tail = shape[len(shape) - len(trailing) :] if len(shape) >= len(trailing) else ()
     ok = len(shape) >= len(trailing) and all(t is None or isinstance(t, str) or s == t for s, t in zip(tail, trailing))
     if batch is not None:
         ok = ok and shape[: len(shape) - len(trailing)] == tuple(batch)

@@ -27,8 +27,16 @@ from rmp_torch import build_rmp_vices_tree, robots
 from rmp_torch.scenes import random_context
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "demo.yaml"
-_DEFAULTS = {"batch": 1024, "dtype": "float32", "n_spheres": 4, "n_planes": 2, "control_point_density": 20.0,
-             "seed": 0, "repeats": 10, "rollout_seconds": 2.0}
+_DEFAULTS = {
+    "batch": 1024,
+    "dtype": "float32",
+    "n_spheres": 4,
+    "n_planes": 2,
+    "control_point_density": 20.0,
+    "seed": 0,
+    "repeats": 10,
+    "rollout_seconds": 2.0,
+}
 
 
 def load_config(argv: list[str] | None = None) -> argparse.Namespace:
@@ -58,10 +66,14 @@ def batched_evaluation(cfg: argparse.Namespace, robot: robots.SerialRobot) -> No
             tree(q, qd, ctx, timings=timings)
         seconds = (time.perf_counter() - start) / cfg.repeats
     qdd = result.qdd
-    print(f"RMP-VICES tree for {robot.xml_path.name}: {robot.dof} joints, {len(robot.control_points)} control points, "
-          f"{cfg.n_spheres} spheres + {cfg.n_planes} planes per state")
+    print(
+        f"RMP-VICES tree for {robot.xml_path.name}: {robot.dof} joints, {len(robot.control_points)} control points, "
+        f"{cfg.n_spheres} spheres + {cfg.n_planes} planes per state"
+    )
     print(f"evaluated {cfg.batch} random states ({cfg.dtype}): q̈ {list(qdd.shape)}, root metric {list(result.metric.shape)}")
-    print(f"  ‖q̈‖ rad/s²: median {qdd.norm(dim=-1).median():.2f}, max {qdd.norm(dim=-1).max():.2f}; finite: {bool(torch.isfinite(qdd).all())}")
+    print(
+        f"  ‖q̈‖ rad/s²: median {qdd.norm(dim=-1).median():.2f}, max {qdd.norm(dim=-1).max():.2f}; finite: {bool(torch.isfinite(qdd).all())}"
+    )
     dist = result.states["sphere_distances"].x[..., 0]
     print(f"  control-point clearance to spheres: min {dist.min():.3f} m, {int((dist < 0).sum())} penetrating pairs")
     for name, (force, metric) in result.leaf_terms.items():
@@ -104,8 +116,12 @@ def reach_rollout(robot: robots.SerialRobot, full_tree: bool, seconds: float) ->
         tau = mass @ result.qdd[0].numpy() + data.qfrc_bias
         data.ctrl[:] = np.clip(tau, -limits, limits)
         mujoco.mj_step(model, data)
-        centres = np.stack([data.xpos[model.body(robot.link_names[k]).id] + data.xmat[model.body(robot.link_names[k]).id].reshape(3, 3) @ c
-                            for k, c in zip(cp.link_index, cp.local_centers)])
+        centres = np.stack(
+            [
+                data.xpos[model.body(robot.link_names[k]).id] + data.xmat[model.body(robot.link_names[k]).id].reshape(3, 3) @ c
+                for k, c in zip(cp.link_index, cp.local_centers)
+            ]
+        )
         clearance = min(clearance, float((np.linalg.norm(centres - sphere, axis=1) - 0.05 - cp.radii).min()))
     return {"final_error_m": float(np.linalg.norm(data.site(robot.ee_site).xpos - goal)), "min_clearance_m": clearance}
 
@@ -120,8 +136,10 @@ def main(argv: list[str] | None = None) -> None:
         for full, label in ((False, "attractors only (VICES task space)"), (True, "full RMP-VICES tree")):
             start = time.perf_counter()
             out = reach_rollout(robot, full, cfg.rollout_seconds)
-            print(f"  {label:36s} final EE error {out['final_error_m'] * 100:6.2f} cm, min control-point clearance "
-                  f"{out['min_clearance_m'] * 100:6.2f} cm  ({time.perf_counter() - start:.1f} s wall)")
+            print(
+                f"  {label:36s} final EE error {out['final_error_m'] * 100:6.2f} cm, min control-point clearance "
+                f"{out['min_clearance_m'] * 100:6.2f} cm  ({time.perf_counter() - start:.1f} s wall)"
+            )
 
 
 if __name__ == "__main__":

@@ -170,29 +170,42 @@ def points_on_links(frames: LinkFrames, link_index: Tensor, local_points: Tensor
         link_index: ``[P]`` long, carrying link of each point.
         local_points: ``[P, 3]`` (or ``[B, P, 3]``) point coordinates in the carrying link's frame, m.
     """
-    rot = frames.rotation[:, link_index]  # [B, P, 3, 3]
-    # einsum batches over the points (P matmuls of [B·3, 3] @ [3]) instead of B·P tiny matmuls
-    p = frames.position[:, link_index] + (torch.einsum("bpij,pj->bpi", rot, local_points) if local_points.dim() == 2 else (rot @ local_points[..., None])[..., 0])
-    omega = frames.omega[:, link_index]
-    pd = torch.linalg.cross(omega, p) - frames.sum_w_cross_o[:, link_index]
-    jdqd = (
-        torch.linalg.cross(frames.sum_u[:, link_index], p)
-        - frames.sum_u_cross_o[:, link_index]
-        + torch.linalg.cross(omega, pd)
-        - frames.sum_w_cross_odot[:, link_index]
-    )
     b, n = frames.qd.shape
+    # one gather of every per-link quantity the points need (seven separate gathers cost more)
+    per_link = torch.cat(
+        [
+            frames.rotation.flatten(-2),
+            frames.position,
+            frames.omega,
+            frames.sum_w_cross_o,
+            frames.sum_u,
+            frames.sum_u_cross_o,
+            frames.sum_w_cross_odot,
+        ],
+        dim=-1,
+    )[:, link_index]  # [B, P, 27]
+    rot = per_link[..., :9].unflatten(-1, (3, 3))
+    origin, omega, sum_w_cross_o, sum_u, sum_u_cross_o, sum_w_cross_odot = per_link[..., 9:].unflatten(-1, (6, 3)).unbind(-2)
+    # einsum batches over the points (P matmuls of [B·3, 3] @ [3]) instead of B·P tiny matmuls
+    if local_points.dim() == 2:
+        offset = torch.einsum("bpij,pj->bpi", rot, local_points)
+    else:
+        offset = (rot @ local_points[..., None])[..., 0]
+    p = origin + offset
+    pd = torch.linalg.cross(omega, p) - sum_w_cross_o
+    jdqd = torch.linalg.cross(sum_u, p) - sum_u_cross_o + torch.linalg.cross(omega, pd) - sum_w_cross_odot
     # column j of J is z_j × (p − o_j) = z_j × p − z_j × o_j for joints j ≤ k (those that move
-    # link k), else 0; z_j × p for all (j, p) is one batched matmul with the skew matrices [z_j]×
-    z = frames.axis
-    zero = torch.zeros_like(z[..., 0])
-    skew = torch.stack(
-        [zero, -z[..., 2], z[..., 1], z[..., 2], zero, -z[..., 0], -z[..., 1], z[..., 0], zero], dim=-1
-    ).reshape(b, n * 3, 3)
-    z_cross_p = (skew @ p.transpose(1, 2)).reshape(b, n, 3, -1).permute(0, 3, 2, 1)  # [B, P, 3, n]
-    z_cross_o = torch.linalg.cross(z, frames.position).transpose(1, 2)  # [B, 3, n]
+    # link k), else 0.  For all (p, j) at once that is one batched matmul [p, 1] @ W with
+    # W[k, (i, j)] = [z_j]×[i, k] (k < 3) and W[3, (i, j)] = −(z_j × o_j)[i]; it lands directly in
+    # the contiguous [B, P, 3, n] layout.
+    x, y, zc = frames.axis.unbind(-1)  # [B, n] each
+    zero = torch.zeros_like(x)
+    skew = torch.stack([zero, -zc, y, zc, zero, -x, -y, x, zero], dim=-1).reshape(b, n, 3, 3)  # [B, j, i, k]
+    z_cross_o = torch.linalg.cross(frames.axis, frames.position)  # [B, j, i]
+    weights = torch.cat([skew.permute(0, 3, 2, 1).reshape(b, 3, 3 * n), -z_cross_o.transpose(1, 2).reshape(b, 1, 3 * n)], dim=1)
+    p_aug = torch.cat([p, torch.ones_like(p[..., :1])], dim=-1)  # [B, P, 4]
     moves = (torch.arange(n, device=link_index.device)[None, :] <= link_index[:, None]).to(p.dtype)  # [P, n]
-    jacobian = (z_cross_p - z_cross_o[:, None]) * moves[None, :, None, :]
+    jacobian = (p_aug @ weights).reshape(b, -1, 3, n) * moves[None, :, None, :]
     return PointKinematics(position=p, velocity=pd, jacobian=jacobian, jdot_qdot=jdqd)
 
 

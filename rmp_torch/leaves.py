@@ -81,7 +81,9 @@ class ImpedanceAttractor(Leaf):
     the paper).
     """
 
-    def __init__(self, goal_key: str = "goal_position", stiffness_key: str = "stiffness_position", damping_ratio: float = 1.0, weight: float = 1.0) -> None:
+    def __init__(
+        self, goal_key: str = "goal_position", stiffness_key: str = "stiffness_position", damping_ratio: float = 1.0, weight: float = 1.0
+    ) -> None:
         super().__init__()
         self.goal_key, self.stiffness_key = goal_key, stiffness_key
         self.damping_ratio, self.weight = damping_ratio, weight
@@ -102,7 +104,9 @@ class OrientationAttractor(Leaf):
     Context: ``goal [B, 3, 3]`` (rotation matrix, world), ``stiffness [B, 3]`` (1/s²).
     """
 
-    def __init__(self, goal_key: str = "goal_rotation", stiffness_key: str = "stiffness_rotation", damping_ratio: float = 1.0, weight: float = 1.0) -> None:
+    def __init__(
+        self, goal_key: str = "goal_rotation", stiffness_key: str = "stiffness_rotation", damping_ratio: float = 1.0, weight: float = 1.0
+    ) -> None:
         super().__init__()
         self.goal_key, self.stiffness_key = goal_key, stiffness_key
         self.damping_ratio, self.weight = damping_ratio, weight
@@ -135,7 +139,9 @@ class CollisionDamper(Leaf):
     ``f = m a + 2 m ẋ² / x``).
     """
 
-    def __init__(self, eta: float = 10.0, distance_floor: float = 1e-3, metric_cap: float = 1e4, cutoff: float | None = None, curvature: bool = False) -> None:
+    def __init__(
+        self, eta: float = 10.0, distance_floor: float = 1e-3, metric_cap: float = 1e4, cutoff: float | None = None, curvature: bool = False
+    ) -> None:
         super().__init__()
         if distance_floor <= 0 or metric_cap <= 0 or (cutoff is not None and cutoff <= 0):
             raise ValueError("CollisionDamper: 'distance_floor', 'metric_cap' and 'cutoff' must be positive")
@@ -187,8 +193,18 @@ class JointLimit(Leaf):
         limited: ``[n]`` bool.
     """
 
-    def __init__(self, lower: Tensor, upper: Tensor, limited: Tensor, lam: float = 0.01, sigma: float = 0.1,
-                 nu_p: float = 1e-5, nu_d: float = 1e-5, b_min: float = 1e-3, curvature: bool = False) -> None:
+    def __init__(
+        self,
+        lower: Tensor,
+        upper: Tensor,
+        limited: Tensor,
+        lam: float = 0.01,
+        sigma: float = 0.1,
+        nu_p: float = 1e-5,
+        nu_d: float = 1e-5,
+        b_min: float = 1e-3,
+        curvature: bool = False,
+    ) -> None:
         super().__init__()
         limited = torch.as_tensor(limited, dtype=torch.bool)
         lower = torch.where(limited, torch.as_tensor(lower, dtype=torch.float64), torch.zeros(()).double())
@@ -239,7 +255,14 @@ class JointDamping(Leaf):
     given here (default: no posture term, ``k`` ignored).
     """
 
-    def __init__(self, damping: float = 1.0, stiffness: float = 0.0, weight: float = 1e-2, posture: Tensor | None = None, posture_key: str | None = None) -> None:
+    def __init__(
+        self,
+        damping: float = 1.0,
+        stiffness: float = 0.0,
+        weight: float = 1e-2,
+        posture: Tensor | None = None,
+        posture_key: str | None = None,
+    ) -> None:
         super().__init__()
         self.damping, self.stiffness, self.weight, self.posture_key = damping, stiffness, weight, posture_key
         self.register_buffer("posture", None if posture is None else torch.as_tensor(posture, dtype=torch.float64), persistent=False)

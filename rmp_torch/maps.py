@@ -174,9 +174,7 @@ class LinkPoints(TaskMap):
             self._checked = True
         dtype = parent.position.dtype
         pts = points_on_links(parent, self.link_index, self.local_points.to(dtype))
-        return TaskState(
-            x=pts.position, xd=pts.velocity, J=pts.jacobian, Jdqd=pts.jdot_qdot, extras={"radius": self.radii.to(dtype)}
-        )
+        return TaskState(x=pts.position, xd=pts.velocity, J=pts.jacobian, Jdqd=pts.jdot_qdot, extras={"radius": self.radii.to(dtype)})
 
 
 class LinkOrientation(TaskMap):
@@ -236,8 +234,12 @@ class DistanceToSpheres(TaskMap):
         curvature = ((pd * pd).sum(-1) - n_pd**2) / dist  # J̇_x ẋ_p of the distance itself
         mask = _bank_mask(context.get(self.mask_key), parent.mask, b, p_count, s_count, dist.device)
         return TaskState(
-            x=x.reshape(b, -1, 1), xd=n_pd.reshape(b, -1, 1), mask=mask,
-            parent=parent, local_J=normal[..., None, :], local_curvature=curvature[..., None],
+            x=x.reshape(b, -1, 1),
+            xd=n_pd.reshape(b, -1, 1),
+            mask=mask,
+            parent=parent,
+            local_J=normal[..., None, :],
+            local_curvature=curvature[..., None],
         )
 
 
@@ -270,8 +272,12 @@ class DistanceToPlanes(TaskMap):
         xd = torch.einsum("blk,bpk->bpl", normals, parent.xd)
         mask = _bank_mask(context.get(self.mask_key), parent.mask, b, p_count, l_count, x.device)
         return TaskState(
-            x=x.reshape(b, -1, 1), xd=xd.reshape(b, -1, 1), mask=mask,
-            parent=parent, local_J=normals[:, None, :, None, :].expand(b, p_count, l_count, 1, 3), local_curvature=torch.zeros_like(x)[..., None],
+            x=x.reshape(b, -1, 1),
+            xd=xd.reshape(b, -1, 1),
+            mask=mask,
+            parent=parent,
+            local_J=normals[:, None, :, None, :].expand(b, p_count, l_count, 1, 3),
+            local_curvature=torch.zeros_like(x)[..., None],
         )
 
 

@@ -67,7 +67,9 @@ def build_rmp_vices_tree(
             joints.add_leaf(
                 "joint_limits",
                 JointLimit(
-                    torch.as_tensor(robot.joint_lower), torch.as_tensor(robot.joint_upper), torch.as_tensor(robot.limited),
+                    torch.as_tensor(robot.joint_lower),
+                    torch.as_tensor(robot.joint_upper),
+                    torch.as_tensor(robot.limited),
                     **(joint_limit or {}),
                 ),
             )

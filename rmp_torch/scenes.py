@@ -26,8 +26,9 @@ def random_rotation(batch: int, generator: torch.Generator, dtype: torch.dtype =
     return qmat.to(dtype)
 
 
-def random_joint_state(robot: SerialRobot, batch: int, generator: torch.Generator, dtype: torch.dtype = torch.float32,
-                       speed: float = 0.5) -> tuple[Tensor, Tensor]:
+def random_joint_state(
+    robot: SerialRobot, batch: int, generator: torch.Generator, dtype: torch.dtype = torch.float32, speed: float = 0.5
+) -> tuple[Tensor, Tensor]:
     """``q, q̇ [B, n]``: limited joints uniform inside their range (5 % margin), continuous ones in
     ``[0, 2π)``, velocities ``N(0, speed²)`` rad/s."""
     lower = torch.as_tensor(robot.joint_lower, dtype=torch.float64)
@@ -42,9 +43,15 @@ def random_joint_state(robot: SerialRobot, batch: int, generator: torch.Generato
     return q.to(dtype), qd.to(dtype)
 
 
-def random_context(robot: SerialRobot, batch: int, generator: torch.Generator, dtype: torch.dtype = torch.float32,
-                   n_spheres: int = 4, n_planes: int = 2, base_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
-                   ) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
+def random_context(
+    robot: SerialRobot,
+    batch: int,
+    generator: torch.Generator,
+    dtype: torch.dtype = torch.float32,
+    n_spheres: int = 4,
+    n_planes: int = 2,
+    base_position: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> tuple[Tensor, Tensor, dict[str, Tensor]]:
     """A batch of random states and RMP-VICES contexts.
 
     Goals are the current EE pose displaced by up to 5 cm and rotated by up to 0.2 rad (the

@@ -133,17 +133,12 @@ def pull_to_parent(state: TaskState, blocks: _Blocks) -> tuple[Tensor, Tensor]:
     jl = state.local_J  # [B, P, G, m, m_p]
     b, p, g, m, mp = jl.shape
     residual = (blocks.force - blocks.apply(state.local_curvature.reshape(b, p * g, m))).reshape(b, p, g, m)
-    if m == 1 and blocks.full is None and mp == 3:
-        # scalar banks over points (distances): the 6 distinct entries of Σ_g m n nᵀ as broadcast
-        # products — einsum would lower to tens of thousands of tiny batched matmuls
-        n = jl[..., 0, :]  # [B, P, G, 3]
-        weighted = n * blocks.diag.reshape(b, p, g, 1)
-        force = (n * residual).sum(2)
-        xx, yy, zz = (weighted * n).sum(2).unbind(-1)
-        xy = (weighted[..., 0] * n[..., 1]).sum(2)
-        xz = (weighted[..., 0] * n[..., 2]).sum(2)
-        yz = (weighted[..., 1] * n[..., 2]).sum(2)
-        metric = torch.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], dim=-1).reshape(b, p, 3, 3)
+    if m == 1 and blocks.full is None:
+        # scalar banks (distances): one batched matmul per term over the B·P parent entries;
+        # einsum over 5-D operands would not pick this layout
+        n_t = jl[..., 0, :].transpose(-1, -2)  # [B, P, m_p, G]
+        force = (n_t @ residual)[..., 0]
+        metric = (n_t * blocks.diag.reshape(b, p, 1, g)) @ n_t.transpose(-1, -2)
         return force, metric
     force = torch.einsum("bpgmi,bpgm->bpi", jl, residual)
     metric = torch.zeros(b, p, mp, mp, dtype=jl.dtype, device=jl.device)
@@ -165,9 +160,7 @@ def pull_to_root(state: TaskState, blocks: _Blocks) -> tuple[Tensor, Tensor]:
     if blocks.diag is not None:
         metric = metric + (flat * blocks.diag.reshape(b, k * m, 1)).transpose(1, 2) @ flat
     if blocks.full is not None:
-        # rows of M_k J_k, written as m broadcast multiply-adds (m ≤ 3 here) instead of a
-        # batched matmul of B·K tiny matrices
-        weighted = sum(blocks.full[..., :, i, None] * jac[..., i, None, :] for i in range(m))
+        weighted = blocks.full @ jac  # M_k J_k, [B, K, m, n]
         metric = metric + flat.transpose(1, 2) @ weighted.reshape(b, k * m, n)
     return force, metric
 
@@ -242,7 +235,9 @@ class RMPTree(nn.Module):
         return spec, optional - required
 
     # ---- evaluation -----------------------------------------------------------------------
-    def _prepare(self, q: Tensor, qd: Tensor, context: Mapping[str, Tensor] | None) -> tuple[tuple[int, ...], Tensor, Tensor, dict[str, Tensor]]:
+    def _prepare(
+        self, q: Tensor, qd: Tensor, context: Mapping[str, Tensor] | None
+    ) -> tuple[tuple[int, ...], Tensor, Tensor, dict[str, Tensor]]:
         check_tensor("q", q, (self.dof,))
         batch = tuple(q.shape[:-1])
         check_tensor("qd", qd, (self.dof,), batch)
@@ -265,12 +260,20 @@ class RMPTree(nn.Module):
                 value = value.to(q.dtype)
             check_tensor(key, value, trailing, batch, sizes)
             if value.dtype != q.dtype or value.device != q.device:
-                raise TypeError(f"context '{key}' must match 'q' in dtype and device ({q.dtype}, {q.device}); got ({value.dtype}, {value.device})")
-            flat[key] = value.reshape(b, *value.shape[len(batch):])
+                raise TypeError(
+                    f"context '{key}' must match 'q' in dtype and device ({q.dtype}, {q.device}); got ({value.dtype}, {value.device})"
+                )
+            flat[key] = value.reshape(b, *value.shape[len(batch) :])
         return batch, q.reshape(b, self.dof), qd.reshape(b, self.dof), flat
 
-    def forward(self, q: Tensor, qd: Tensor, context: Mapping[str, Tensor] | None = None, keep: bool = False,
-                timings: dict[str, float] | None = None) -> RMPResult:
+    def forward(
+        self,
+        q: Tensor,
+        qd: Tensor,
+        context: Mapping[str, Tensor] | None = None,
+        keep: bool = False,
+        timings: dict[str, float] | None = None,
+    ) -> RMPResult:
         """Evaluate the tree.
 
         Args:

@@ -43,10 +43,14 @@ def _context(tree, q: torch.Tensor, qd: torch.Tensor, seed: int = 0) -> dict[str
     """A valid context around the current end-effector pose (read from the tree itself)."""
     gen = torch.Generator().manual_seed(seed)
     empty = {
-        "goal_position": torch.zeros(B, 3, dtype=DT), "goal_rotation": torch.eye(3, dtype=DT).expand(B, 3, 3),
-        "stiffness_position": torch.ones(B, 3, dtype=DT), "stiffness_rotation": torch.ones(B, 3, dtype=DT),
-        "sphere_centers": torch.full((B, S, 3), 10.0, dtype=DT), "sphere_radii": torch.full((B, S), 0.1, dtype=DT),
-        "plane_points": torch.full((B, L, 3), -10.0, dtype=DT), "plane_normals": torch.tensor([0.0, 0.0, 1.0], dtype=DT).expand(B, L, 3),
+        "goal_position": torch.zeros(B, 3, dtype=DT),
+        "goal_rotation": torch.eye(3, dtype=DT).expand(B, 3, 3),
+        "stiffness_position": torch.ones(B, 3, dtype=DT),
+        "stiffness_rotation": torch.ones(B, 3, dtype=DT),
+        "sphere_centers": torch.full((B, S, 3), 10.0, dtype=DT),
+        "sphere_radii": torch.full((B, S), 0.1, dtype=DT),
+        "plane_points": torch.full((B, L, 3), -10.0, dtype=DT),
+        "plane_normals": torch.tensor([0.0, 0.0, 1.0], dtype=DT).expand(B, L, 3),
     }
     states = tree(q, qd, empty, keep=True).states
     ee = states["ee_position"].x[:, 0]

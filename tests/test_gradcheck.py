@@ -46,10 +46,20 @@ from rmp_torch.tree import pullback
 
 DT = torch.float64
 B = 2
-#: margin by which ẋ (distances) and q̇ (limited joints) stay away from their kinks at 0: far above
-#: what the finite-difference steps (1e-6 on inputs of O(1) Jacobian) move them, so no step crosses a kink
-#: (the control point next to joint 1's axis moves at ~1e-3 m/s only, which limits the margin)
-_KINK_MARGIN = 1e-4
+#: margin by which ẋ of a distance stays away from the kink of max(−ẋ, 0) at 0, relative to the norm of
+#: its Jacobian row ‖∂x/∂q‖ (the control point next to joint 1's axis moves at ~1e-3 m/s only, so an
+#: absolute margin would not do): a finite-difference step h (≤ 1e-4 here) moves ẋ by about
+#: h ‖∂x/∂q‖ (1 + ‖q̇‖), far below the margin, so no step crosses the kink
+_RATE_MARGIN = 0.05
+#: absolute margin of q̇ of the limited joints from the kinks of the joint-limit gates at 0, rad/s
+_JOINT_RATE_MARGIN = 0.1
+#: finite-difference step of the tree's gradgradchecks: first derivatives there reach ~1e4 (stiff collision
+#: metrics through M⁻¹), so at the default 1e-6 the round-off of the numerical second derivatives
+#: (~1e4 · 1e-16 / 1e-6 · cond) exceeds the tolerance on entries ~1e-7 (checked by hand: the analytic
+#: entries match central differences with steps 1e-2…1e-4); 1e-4 keeps truncation error negligible
+_TREE_GRADGRAD_EPS = 1e-4
+#: seed of the random projections of fast-mode checks (deterministic runs)
+_FAST_MODE_SEED = 0
 
 
 def _rand(*shape: int, seed: int, scale: float = 1.0, offset: float = 0.0) -> torch.Tensor:
@@ -113,23 +123,33 @@ def _frames_and_points(q: torch.Tensor, qd: torch.Tensor, subset: list[int] | No
     return frames, points(frames, {})
 
 
-def _leaf_tensors(state: TaskState, out) -> tuple[torch.Tensor, ...]:
-    del state
+def _leaf_tensors(out) -> tuple[torch.Tensor, ...]:
     return tuple(t for t in (out.accel, out.metric, out.force) if t is not None)
 
 
 def _check(fn, inputs: tuple[torch.Tensor, ...], *, second_order: bool = True, fast: bool = False, fast_second: bool = True) -> None:
     inputs = tuple(x.detach().clone().requires_grad_(True) for x in inputs)
-    assert gradcheck(fn, inputs, fast_mode=fast)
-    if second_order:
-        assert gradgradcheck(fn, inputs, fast_mode=fast_second)
+    with torch.random.fork_rng():
+        torch.manual_seed(_FAST_MODE_SEED)  # fast mode draws random projections
+        assert gradcheck(fn, inputs, fast_mode=fast)
+        if second_order:
+            assert gradgradcheck(fn, inputs, fast_mode=fast_second)
 
 
 # ---------------------------------------------------------------------------------------------
 # task maps
 # ---------------------------------------------------------------------------------------------
 _FRAME_FIELDS = (
-    "rotation", "position", "axis", "qd", "omega", "origin_velocity", "sum_w_cross_o", "sum_u", "sum_u_cross_o", "sum_w_cross_odot",
+    "rotation",
+    "position",
+    "axis",
+    "qd",
+    "omega",
+    "origin_velocity",
+    "sum_w_cross_o",
+    "sum_u",
+    "sum_u_cross_o",
+    "sum_w_cross_odot",
 )
 
 
@@ -273,7 +293,7 @@ def test_impedance_attractor() -> None:
 
     def fn(x, xd, goal, kp):
         state = TaskState(x=x, xd=xd)
-        return _leaf_tensors(state, leaf(state, {"goal_position": goal, "stiffness_position": kp}))
+        return _leaf_tensors(leaf(state, {"goal_position": goal, "stiffness_position": kp}))
 
     ctx = _context()
     inputs = (_rand(B, 1, 3, seed=11, scale=0.3), _rand(B, 1, 3, seed=12), ctx["goal_position"], ctx["stiffness_position"])
@@ -285,7 +305,7 @@ def test_orientation_attractor() -> None:
 
     def fn(rot, omega, goal, kp):
         state = TaskState(x=rot, xd=omega)
-        return _leaf_tensors(state, leaf(state, {"goal_rotation": goal, "stiffness_rotation": kp}))
+        return _leaf_tensors(leaf(state, {"goal_rotation": goal, "stiffness_rotation": kp}))
 
     ctx = _context()
     rot = _rotation(_rand(B, 1, 3, seed=13))
@@ -311,11 +331,11 @@ def test_collision_damper(curvature: bool, kwargs: dict) -> None:
     x, xd = _distances_and_rates()
     x = x.clone()
     x[:, 0] = 0.06  # approaching closely: m = ẋ²/x⁴ ≈ 1e2–1e4, saturates for metric_cap = 30
-    eta = leaf.eta.detach().to(DT)  # the parameter is created in the default dtype (float32)
+    eta = leaf.eta.detach().to(DT)  # a float64 copy, whatever dtype the parameter was created in
 
     def fn(x, xd, eta):
         state = TaskState(x=x, xd=xd)
-        return _leaf_tensors(state, functional_call(leaf, {"eta": eta}, (state, {})))
+        return _leaf_tensors(functional_call(leaf, {"eta": eta}, (state, {})))
 
     _check(fn, (x, xd, eta), fast_second=False)
 
@@ -337,8 +357,16 @@ def test_collision_damper_eta_as_trainable_parameter() -> None:
 def _joint_limit(curvature: bool) -> JointLimit:
     robot = _robot()
     # tuned-like values (not the 1e-5 defaults) so that every term has a visible size
-    return JointLimit(torch.as_tensor(robot.joint_lower), torch.as_tensor(robot.joint_upper), torch.as_tensor(robot.limited),
-                      lam=0.5, sigma=0.4, nu_p=2.0, nu_d=1.5, curvature=curvature)
+    return JointLimit(
+        torch.as_tensor(robot.joint_lower),
+        torch.as_tensor(robot.joint_upper),
+        torch.as_tensor(robot.limited),
+        lam=0.5,
+        sigma=0.4,
+        nu_p=2.0,
+        nu_d=1.5,
+        curvature=curvature,
+    )
 
 
 _JOINT_LIMIT_PARAMS = ("lam", "sigma", "nu_p", "nu_d")
@@ -356,7 +384,7 @@ def test_joint_limit(curvature: bool) -> None:
 
     def fn(q, qd, *params):
         state = TaskState(x=q[:, None], xd=qd[:, None])
-        return _leaf_tensors(state, functional_call(leaf, dict(zip(_JOINT_LIMIT_PARAMS, params, strict=True)), (state, {})))
+        return _leaf_tensors(functional_call(leaf, dict(zip(_JOINT_LIMIT_PARAMS, params, strict=True)), (state, {})))
 
     _check(fn, (q, _qd(), *params), fast_second=False)
 
@@ -377,7 +405,7 @@ def test_joint_damping_with_posture() -> None:
 
     def fn(q, qd, posture):
         state = TaskState(x=q[:, None], xd=qd[:, None])
-        return _leaf_tensors(state, leaf(state, {"posture": posture}))
+        return _leaf_tensors(leaf(state, {"posture": posture}))
 
     _check(fn, (_q(), _qd(), _rand(B, 7, seed=17, offset=3.0)), fast_second=False)
 
@@ -425,27 +453,35 @@ def test_resolve(max_accel: float | None) -> None:
 
 
 def test_pullback_of_factored_distance_leaf() -> None:
-    """``pullback`` through the factored path (distance → control point → root)."""
-    leaf = CollisionDamper(curvature=True)
+    """``pullback`` through the factored path (distance → control point → root), all control points."""
+    leaf = CollisionDamper(curvature=True).to(DT)
     dist = DistanceToSpheres()
-    ctx = _context()
+    q, qd, ctx = _tree_state(B)
+    ctx = {k: v for k, v in ctx.items() if not k.startswith("base_")}
+    _assert_smooth_tree_state(q, qd, ctx, resolve_check=False)  # no resolve here
 
-    def fn(q, qd, centers):
-        _, points = _frames_and_points(q, qd)
-        state = dist(points, {"sphere_centers": centers, "sphere_radii": ctx["sphere_radii"]})
+    def fn(q, qd, centers, radii):
+        _, points = _frames_and_points(q, qd, subset=None)
+        state = dist(points, {"sphere_centers": centers, "sphere_radii": radii})
         return pullback(state, leaf(state, {}))
 
-    q, qd = _q(), _qd()
-    _assert_smooth_tree_state(q, qd, {**ctx, "sphere_centers": ctx["sphere_centers"]})
-    _check(fn, (q, qd, ctx["sphere_centers"]))
+    _check(fn, (q, qd, ctx["sphere_centers"], ctx["sphere_radii"]))
 
 
 # ---------------------------------------------------------------------------------------------
 # the whole Jaco RMP-VICES tree
 # ---------------------------------------------------------------------------------------------
 _CONTEXT_INPUTS = (
-    "goal_position", "goal_rotation", "stiffness_position", "stiffness_rotation",
-    "sphere_centers", "sphere_radii", "plane_points", "plane_normals", "base_position", "base_rotation",
+    "goal_position",
+    "goal_rotation",
+    "stiffness_position",
+    "stiffness_rotation",
+    "sphere_centers",
+    "sphere_radii",
+    "plane_points",
+    "plane_normals",
+    "base_position",
+    "base_rotation",
 )
 
 
@@ -462,67 +498,141 @@ def _leaf_parameters(tree) -> dict[str, torch.Tensor]:
     return params
 
 
-def _full_context(batch: int) -> dict[str, torch.Tensor]:
-    ctx = _context(batch)
-    ctx["base_position"], ctx["base_rotation"] = _base(batch)
-    return ctx
+def _tree_state(batch: int) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+    """``q``, ``q̇`` and a full context (base pose included) at which the root metric is well conditioned.
+
+    The tree's null space is held only by the joint-limit leaves (joints 2, 4, 6) and the velocity-gated
+    collision metrics, so at many postures the root metric has eigenvalues ~1e-5 and ``q̈ = M⁻¹ f``
+    amplifies the round-off of the finite differences of gradcheck (step 1e-6) past its tolerance.  This
+    posture (smallest eigenvalues ≈ 5e-3 and 1.6e-2) with goals near the current end-effector pose keeps
+    ``‖q̈‖`` ≈ 20–40 rad/s², where the finite differences are accurate; :func:`_assert_smooth_tree_state`
+    checks both.
+    """
+    home = torch.tensor(_robot().home, dtype=DT)
+    q = home + _rand(2, 7, seed=126, scale=0.6)[:batch]
+    qd = _qd(2)[:batch]
+    ctx = {k: v[:batch] for k, v in _context(2).items()}
+    ctx["base_position"], ctx["base_rotation"] = (v[:batch] for v in _base(2))
+    with torch.no_grad():
+        states = _tree(False)(q, qd, ctx, keep=True).states
+    ctx["goal_position"] = states["ee_position"].x[:, 0] + _rand(2, 3, seed=3, scale=0.04)[:batch]
+    ctx["goal_rotation"] = states["ee_rotation"].x[:, 0] @ _rotation(_rand(2, 3, seed=4, scale=0.15)[:batch])
+    ctx["stiffness_position"] = _rand(2, 3, seed=5, scale=20.0, offset=50.0)[:batch]
+    ctx["stiffness_rotation"] = _rand(2, 3, seed=6, scale=20.0, offset=40.0)[:batch]
+    return q, qd, ctx
 
 
-def _assert_smooth_tree_state(q: torch.Tensor, qd: torch.Tensor, ctx: dict[str, torch.Tensor]) -> None:
-    """The state is clear of every kink of the tree: distances > floor, ẋ ≠ 0, q inside limits, q̇ ≠ 0."""
+def _assert_smooth_tree_state(q: torch.Tensor, qd: torch.Tensor, ctx: dict[str, torch.Tensor], resolve_check: bool = True) -> None:
+    """The state is clear of every kink of the tree (distances > floor, ẋ ≠ 0, q inside limits, q̇ ≠ 0)
+    and, with ``resolve_check``, its root metric is well conditioned (see :func:`_tree_state`)."""
     with torch.no_grad():
         result = _tree(False)(q, qd, ctx, keep=True)
         for node in ("sphere_distances", "plane_distances"):
             state = result.states[node]
             assert float(state.x.min()) > 0.05, node
-            # entries whose ẋ is identically zero (a control point on joint 0's axis, which never moves)
+            # entries whose ẋ is identically zero (a control point on joint 1's axis, which never moves)
             # are smooth; every other rate must be clear of the kink of max(−ẋ, 0) at 0
             jac, _ = state.root_jacobian()
-            moving = jac.abs().amax(dim=(-1, -2)) > 1e-12
-            assert float(state.xd[..., 0].abs()[moving].min()) > _KINK_MARGIN, node
-            assert float(state.xd[..., 0].abs()[~moving].max(initial=0.0)) == 0.0, node
+            row_norm = jac.norm(dim=-1)[..., 0]
+            moving = row_norm > 1e-12
+            ratio = state.xd[..., 0].abs()[moving] / row_norm[moving]
+            assert float(ratio.min()) > _RATE_MARGIN, node
+            assert bool((state.xd[..., 0][~moving] == 0).all()), node
         robot = _robot()
         limited = torch.as_tensor(robot.limited)
         lower, upper = torch.as_tensor(robot.joint_lower)[limited], torch.as_tensor(robot.joint_upper)[limited]
         assert bool(((q[:, limited] > lower + 0.1) & (q[:, limited] < upper - 0.1)).all())
-        assert float(qd[:, limited].abs().min()) > _KINK_MARGIN
+        assert float(qd[:, limited].abs().min()) > _JOINT_RATE_MARGIN
+        if resolve_check:
+            assert float(torch.linalg.eigvalsh(result.metric)[:, 0].min()) > 1e-3
+            assert float(result.qdd.norm(dim=-1).max()) < 100.0
 
 
 def _tree_fn(tree, names: tuple[str, ...], fixed: dict[str, torch.Tensor], param_names: tuple[str, ...]):
     """``(q, q̇, *context inputs, *leaf parameters) ↦ (q̈, f, M)`` of the tree."""
+
     def fn(q, qd, *args):
         ctx = dict(fixed)
         ctx.update(zip(names, args[: len(names)], strict=True))
-        params = dict(zip(param_names, args[len(names):], strict=True))
+        params = dict(zip(param_names, args[len(names) :], strict=True))
         result = functional_call(tree, params, (q, qd, ctx))
         return result.qdd, result.force, result.metric
 
     return fn
 
 
-@pytest.mark.parametrize("curvature", [False, True], ids=["plain", "curvature"])
-def test_rmp_vices_tree_gradcheck(curvature: bool) -> None:
-    """First order, every input at once: q, q̇, goal pose, stiffness, obstacles, base pose, leaf parameters."""
-    tree = _tree(curvature)
-    ctx = _full_context(B)
-    q, qd = _q(B), _qd(B)
+def _tree_check_inputs(tree, batch: int):
+    q, qd, ctx = _tree_state(batch)
     _assert_smooth_tree_state(q, qd, ctx)
     params = _leaf_parameters(tree)
-    fixed = {k: v for k, v in ctx.items() if k not in _CONTEXT_INPUTS}
+    fixed = {k: v for k, v in ctx.items() if k not in _CONTEXT_INPUTS}  # the masks
     fn = _tree_fn(tree, _CONTEXT_INPUTS, fixed, tuple(params))
-    inputs = (q, qd, *(ctx[k] for k in _CONTEXT_INPUTS), *params.values())
-    _check(fn, inputs, second_order=False)
+    inputs = tuple(x.detach().clone().requires_grad_(True) for x in (q, qd, *(ctx[k] for k in _CONTEXT_INPUTS), *params.values()))
+    # no vacuous check: every input (both dampers' η included: some entries approach each obstacle) moves the outputs
+    grads = torch.autograd.grad(sum(out.sum() for out in fn(*inputs)), inputs)
+    names = ("q", "qd", *_CONTEXT_INPUTS, *params)
+    assert all(bool((g != 0).any()) for g in grads), [n for n, g in zip(names, grads, strict=True) if not bool((g != 0).any())]
+    return fn, inputs
+
+
+@pytest.mark.parametrize("curvature", [False, True], ids=["plain", "curvature"])
+def test_rmp_vices_tree_gradcheck(curvature: bool) -> None:
+    """First order (slow mode, B = 2), every input at once: q, q̇, goal pose, stiffness, obstacles, base pose,
+    leaf parameters (both dampers' η, the joint limit's λ, σ, ν_p, ν_d)."""
+    tree = _tree(curvature)
+    fn, inputs = _tree_check_inputs(tree, B)
+    assert gradcheck(fn, inputs)
 
 
 @pytest.mark.parametrize("curvature", [False, True], ids=["plain", "curvature"])
 def test_rmp_vices_tree_gradgradcheck(curvature: bool) -> None:
-    """Second order (B = 1, fast mode), every input at once."""
+    """Second order (fast mode, B = 1), every input at once."""
     tree = _tree(curvature)
-    ctx = _full_context(1)
-    q, qd = _q(1), _qd(1)
+    fn, inputs = _tree_check_inputs(tree, 1)
+    with torch.random.fork_rng():
+        torch.manual_seed(_FAST_MODE_SEED)  # fast mode draws random projections
+        assert gradgradcheck(fn, inputs, fast_mode=True, eps=_TREE_GRADGRAD_EPS)
+
+
+@pytest.mark.parametrize("curvature", [False, True], ids=["plain", "curvature"])
+def test_rmp_vices_tree_gradgradcheck_q_qd_slow_mode(curvature: bool) -> None:
+    """Second order in slow mode (full Hessian-vector Jacobians) for the state inputs q, q̇ (B = 1)."""
+    tree = _tree(curvature)
+    q, qd, ctx = _tree_state(1)
     _assert_smooth_tree_state(q, qd, ctx)
-    params = _leaf_parameters(tree)
-    fixed = {k: v for k, v in ctx.items() if k not in _CONTEXT_INPUTS}
-    fn = _tree_fn(tree, _CONTEXT_INPUTS, fixed, tuple(params))
-    inputs = tuple(x.detach().clone().requires_grad_(True) for x in (q, qd, *(ctx[k] for k in _CONTEXT_INPUTS), *params.values()))
-    assert gradgradcheck(fn, inputs, fast_mode=True)
+
+    def fn(q, qd):
+        result = tree(q, qd, ctx)
+        return result.qdd, result.force, result.metric
+
+    assert gradgradcheck(fn, (q.clone().requires_grad_(True), qd.clone().requires_grad_(True)), eps=_TREE_GRADGRAD_EPS)
+
+
+@pytest.mark.parametrize("curvature", [False, True], ids=["plain", "curvature"])
+def test_rmp_vices_tree_masked_padding(curvature: bool) -> None:
+    """Padded obstacles (mask 0) get exactly zero, finite gradients and leave the checks passing, even when
+    the padding is degenerate: a sphere of radius 0 centred on a control point, a plane with a zero normal."""
+    tree = _tree(curvature)
+    q, qd, ctx = _tree_state(1)
+    _assert_smooth_tree_state(q, qd, ctx)
+    with torch.no_grad():
+        on_point = tree(q, qd, ctx, keep=True).states["control_points"].x[:, 4]
+    ctx["sphere_centers"] = torch.cat([ctx["sphere_centers"], on_point[:, None]], dim=1)
+    ctx["sphere_radii"] = torch.cat([ctx["sphere_radii"], torch.zeros(1, 1, dtype=DT)], dim=1)
+    ctx["sphere_mask"] = torch.tensor([[1.0, 0.0]], dtype=DT)
+    ctx["plane_points"] = torch.cat([ctx["plane_points"], torch.zeros(1, 1, 3, dtype=DT)], dim=1)
+    ctx["plane_normals"] = torch.cat([ctx["plane_normals"], torch.zeros(1, 1, 3, dtype=DT)], dim=1)
+    ctx["plane_mask"] = torch.tensor([[1.0, 0.0]], dtype=DT)
+    keys = ("sphere_centers", "sphere_radii", "plane_points", "plane_normals")
+    fn = _tree_fn(tree, keys, {k: v for k, v in ctx.items() if k not in keys}, ())
+    inputs = tuple(x.clone().requires_grad_(True) for x in (q, qd, *(ctx[k] for k in keys)))
+    grads = torch.autograd.grad(sum(out.sum() for out in fn(*inputs)), inputs)
+    assert all(bool(torch.isfinite(g).all()) for g in grads)
+    centers_grad, radii_grad, points_grad, normals_grad = grads[2:]
+    assert bool((centers_grad[:, 1] == 0).all() and (radii_grad[:, 1] == 0).all())
+    assert bool((points_grad[:, 1] == 0).all() and (normals_grad[:, 1] == 0).all())
+    assert bool((centers_grad[:, 0] != 0).any() and (points_grad[:, 0] != 0).any())
+    assert gradcheck(fn, inputs)
+    with torch.random.fork_rng():
+        torch.manual_seed(_FAST_MODE_SEED)  # fast mode draws random projections
+        assert gradgradcheck(fn, inputs, fast_mode=True, eps=_TREE_GRADGRAD_EPS)

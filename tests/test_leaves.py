@@ -334,8 +334,8 @@ def test_joint_limit_equals_math_md_without_b_min() -> None:
     lo, up = np.where(LIMITED, LOWER, 0.0), np.where(LIMITED, UPPER, 1.0)
     s = (q - lo) / (up - lo)
     d = 4 * s * (1 - s)
-    au = 1 - np.exp(-np.maximum(qd, 0) ** 2 / (2 * sigma**2))
-    al = 1 - np.exp(-np.minimum(qd, 0) ** 2 / (2 * sigma**2))
+    au = 1 - np.exp(-(np.maximum(qd, 0) ** 2) / (2 * sigma**2))
+    al = 1 - np.exp(-(np.minimum(qd, 0) ** 2) / (2 * sigma**2))
     bb = s * (au * d + 1 - au) + (1 - s) * (al * d + 1 - al)
     np.testing.assert_allclose(out.metric.numpy(), np.where(LIMITED, lam / bb**2, 0.0), rtol=1e-13)
     # at rest b = 1: G = λ everywhere in range

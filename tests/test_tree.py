@@ -128,12 +128,12 @@ def _random_tree(seed: int) -> tuple[RMPTree, int, list[tuple[str, Callable[[tor
                 d_out = int(rng.integers(1, 5))
                 fn = _smooth_map(dim, d_out, gen)
                 child = node.add_map(f"map{counter[0]}", DifferentiableMap(fn, d_out))
-                child_fn = (lambda f, g: (lambda q: f(g(q))))(fn, composed)
+                child_fn = (lambda f, g: lambda q: f(g(q)))(fn, composed)
             elif kind == "select":
                 idx = sorted(rng.choice(dim, size=int(rng.integers(1, dim + 1)), replace=False).tolist())
                 d_out = len(idx)
                 child = node.add_map(f"map{counter[0]}", SelectCoordinates(idx))
-                child_fn = (lambda ii, g: (lambda q: g(q)[ii]))(idx, composed)
+                child_fn = (lambda ii, g: lambda q: g(q)[ii])(idx, composed)
             else:
                 d_out = dim
                 child = node.add_map(f"map{counter[0]}", JointSpace())
@@ -202,9 +202,11 @@ def test_curvature_oracle_matches_finite_differences() -> None:
 def _quat_mat(quat: np.ndarray) -> torch.Tensor:
     w, x, y, z = quat / np.linalg.norm(quat)
     return torch.tensor(
-        [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]],
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ],
         dtype=DT,
     )
 
