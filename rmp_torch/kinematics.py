@@ -20,12 +20,13 @@ Notation (all world frame, ``[B]`` batch, ``n`` joints, link ``k`` is moved by j
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor, nn
 
 from rmp_torch.robots.serial_robot import SerialRobot
+from rmp_torch.vec import cross
 
 
 @dataclass
@@ -56,9 +57,45 @@ class LinkFrames:
     sum_u_cross_o: Tensor
     sum_w_cross_odot: Tensor
 
+    _cache: dict = field(default_factory=dict, repr=False)
+
     @property
     def dof(self) -> int:
         return self.axis.shape[-2]
+
+    def per_link(self) -> Tensor:
+        """``[B, n, 27]``: rotation (9), origin, Ω, C, U, E, D (3 each) — gathered in one op per points map."""
+        if "per_link" not in self._cache:
+            self._cache["per_link"] = torch.cat(
+                [
+                    self.rotation.flatten(-2),
+                    self.position,
+                    self.omega,
+                    self.sum_w_cross_o,
+                    self.sum_u,
+                    self.sum_u_cross_o,
+                    self.sum_w_cross_odot,
+                ],
+                dim=-1,
+            )
+        return self._cache["per_link"]
+
+    def jacobian_weights(self) -> Tensor:
+        """``W [B, 4, 3n]`` with ``[p, 1] @ W = (z_j × (p − o_j))`` laid out as ``[3, n]`` per point.
+
+        ``W[k, (i, j)] = [z_j]×[i, k]`` for ``k < 3`` and ``W[3, (i, j)] = −(z_j × o_j)[i]``.
+        Shared by every points map of one tree evaluation.
+        """
+        if "jacobian_weights" not in self._cache:
+            b, n = self.qd.shape
+            x, y, zc = self.axis.unbind(-1)  # [B, n] each
+            zero = torch.zeros_like(x)
+            skew = torch.stack([zero, -zc, y, zc, zero, -x, -y, x, zero], dim=-1).reshape(b, n, 3, 3)  # [B, j, i, k]
+            z_cross_o = cross(self.axis, self.position)  # [B, j, i]
+            self._cache["jacobian_weights"] = torch.cat(
+                [skew.permute(0, 3, 2, 1).reshape(b, 3, 3 * n), -z_cross_o.transpose(1, 2).reshape(b, 1, 3 * n)], dim=1
+            )
+        return self._cache["jacobian_weights"]
 
 
 @dataclass
@@ -143,11 +180,11 @@ class SerialKinematics(nn.Module):
         w = qd[..., None] * axis
         omega = torch.cumsum(w, dim=-2)
         omega_prev = omega - w
-        w_cross_o = torch.linalg.cross(w, position)
+        w_cross_o = cross(w, position)
         sum_w_cross_o = torch.cumsum(w_cross_o, dim=-2)
         # ȯ_j = Ω_{j−1} × o_j − C_{j−1}
-        origin_velocity = torch.linalg.cross(omega_prev, position) - (sum_w_cross_o - w_cross_o)
-        u = torch.linalg.cross(omega_prev, w)
+        origin_velocity = cross(omega_prev, position) - (sum_w_cross_o - w_cross_o)
+        u = cross(omega_prev, w)
         return LinkFrames(
             rotation=rotation,
             position=position,
@@ -157,8 +194,8 @@ class SerialKinematics(nn.Module):
             origin_velocity=origin_velocity,
             sum_w_cross_o=sum_w_cross_o,
             sum_u=torch.cumsum(u, dim=-2),
-            sum_u_cross_o=torch.cumsum(torch.linalg.cross(u, position), dim=-2),
-            sum_w_cross_odot=torch.cumsum(torch.linalg.cross(w, origin_velocity), dim=-2),
+            sum_u_cross_o=torch.cumsum(cross(u, position), dim=-2),
+            sum_w_cross_odot=torch.cumsum(cross(w, origin_velocity), dim=-2),
         )
 
 
@@ -172,18 +209,7 @@ def points_on_links(frames: LinkFrames, link_index: Tensor, local_points: Tensor
     """
     b, n = frames.qd.shape
     # one gather of every per-link quantity the points need (seven separate gathers cost more)
-    per_link = torch.cat(
-        [
-            frames.rotation.flatten(-2),
-            frames.position,
-            frames.omega,
-            frames.sum_w_cross_o,
-            frames.sum_u,
-            frames.sum_u_cross_o,
-            frames.sum_w_cross_odot,
-        ],
-        dim=-1,
-    )[:, link_index]  # [B, P, 27]
+    per_link = frames.per_link()[:, link_index]  # [B, P, 27]
     rot = per_link[..., :9].unflatten(-1, (3, 3))
     origin, omega, sum_w_cross_o, sum_u, sum_u_cross_o, sum_w_cross_odot = per_link[..., 9:].unflatten(-1, (6, 3)).unbind(-2)
     # einsum batches over the points (P matmuls of [B·3, 3] @ [3]) instead of B·P tiny matmuls
@@ -192,20 +218,14 @@ def points_on_links(frames: LinkFrames, link_index: Tensor, local_points: Tensor
     else:
         offset = (rot @ local_points[..., None])[..., 0]
     p = origin + offset
-    pd = torch.linalg.cross(omega, p) - sum_w_cross_o
-    jdqd = torch.linalg.cross(sum_u, p) - sum_u_cross_o + torch.linalg.cross(omega, pd) - sum_w_cross_odot
-    # column j of J is z_j × (p − o_j) = z_j × p − z_j × o_j for joints j ≤ k (those that move
-    # link k), else 0.  For all (p, j) at once that is one batched matmul [p, 1] @ W with
-    # W[k, (i, j)] = [z_j]×[i, k] (k < 3) and W[3, (i, j)] = −(z_j × o_j)[i]; it lands directly in
-    # the contiguous [B, P, 3, n] layout.
-    x, y, zc = frames.axis.unbind(-1)  # [B, n] each
-    zero = torch.zeros_like(x)
-    skew = torch.stack([zero, -zc, y, zc, zero, -x, -y, x, zero], dim=-1).reshape(b, n, 3, 3)  # [B, j, i, k]
-    z_cross_o = torch.linalg.cross(frames.axis, frames.position)  # [B, j, i]
-    weights = torch.cat([skew.permute(0, 3, 2, 1).reshape(b, 3, 3 * n), -z_cross_o.transpose(1, 2).reshape(b, 1, 3 * n)], dim=1)
+    pd = cross(omega, p) - sum_w_cross_o
+    jdqd = cross(sum_u, p) - sum_u_cross_o + cross(omega, pd) - sum_w_cross_odot
+    # column j of J is z_j × (p − o_j) for joints j ≤ k (those that move link k), else 0: for all
+    # (p, j) at once one batched matmul [p, 1] @ W (LinkFrames.jacobian_weights), landing directly
+    # in the contiguous [B, P, 3, n] layout.
     p_aug = torch.cat([p, torch.ones_like(p[..., :1])], dim=-1)  # [B, P, 4]
     moves = (torch.arange(n, device=link_index.device)[None, :] <= link_index[:, None]).to(p.dtype)  # [P, n]
-    jacobian = (p_aug @ weights).reshape(b, -1, 3, n) * moves[None, :, None, :]
+    jacobian = (p_aug @ frames.jacobian_weights()).reshape(b, -1, 3, n) * moves[None, :, None, :]
     return PointKinematics(position=p, velocity=pd, jacobian=jacobian, jdot_qdot=jdqd)
 
 

@@ -15,6 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from rmp_torch.state import TaskState
+from rmp_torch.vec import cross
 
 #: Below this stiffness ``√K_p`` is linearised (keeps the gradient of ``K_d = 2√K_p`` finite at 0).
 _STIFFNESS_FLOOR = 1e-12
@@ -70,7 +71,7 @@ def orientation_error(rotation: Tensor, goal: Tensor) -> Tensor:
     Args:
         rotation, goal: ``[..., 3, 3]`` rotation matrices (columns are the frame axes).
     """
-    return 0.5 * torch.linalg.cross(rotation, goal, dim=-2).sum(-1)
+    return 0.5 * cross(rotation.transpose(-1, -2), goal.transpose(-1, -2)).sum(-2)
 
 
 class ImpedanceAttractor(Leaf):

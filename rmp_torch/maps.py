@@ -18,6 +18,7 @@ from torch.func import jacfwd, jvp, vmap
 from rmp_torch.kinematics import LinkFrames, SerialKinematics, link_orientation, points_on_links
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.state import TaskState
+from rmp_torch.vec import dot
 
 #: Floor for norms that divide (a control point exactly at an obstacle centre), m.
 _NORM_FLOOR = 1e-9
@@ -25,7 +26,7 @@ _NORM_FLOOR = 1e-9
 
 def _safe_norm(v: Tensor) -> Tensor:
     """``‖v‖`` over the last dim, smooth and ≥ _NORM_FLOOR (finite gradient at v = 0)."""
-    return torch.sqrt((v * v).sum(-1) + _NORM_FLOOR**2)
+    return torch.sqrt(dot(v, v) + _NORM_FLOOR**2)
 
 
 class TaskMap(nn.Module):
@@ -230,8 +231,8 @@ class DistanceToSpheres(TaskMap):
         normal = diff / dist[..., None]
         x = dist - radii[:, None, :] - _radius(parent)[None, :, None]
         pd = parent.xd[:, :, None, :]
-        n_pd = (normal * pd).sum(-1)
-        curvature = ((pd * pd).sum(-1) - n_pd**2) / dist  # J̇_x ẋ_p of the distance itself
+        n_pd = dot(normal, pd)
+        curvature = (dot(pd, pd) - n_pd**2) / dist  # J̇_x ẋ_p of the distance itself
         mask = _bank_mask(context.get(self.mask_key), parent.mask, b, p_count, s_count, dist.device)
         return TaskState(
             x=x.reshape(b, -1, 1),
@@ -268,8 +269,10 @@ class DistanceToPlanes(TaskMap):
         normals = normals / _safe_norm(normals)[..., None]
         b, p_count, l_count = parent.batch, parent.size, points.shape[1]
         radius = _radius(parent)
-        x = torch.einsum("blk,bplk->bpl", normals, parent.x[:, :, None, :] - points[:, None]) - radius[None, :, None]
-        xd = torch.einsum("blk,bpk->bpl", normals, parent.xd)
+        # nᵀ(p − c) = p·n − c·n as one batched matmul over the points
+        n_t = normals.transpose(1, 2)  # [B, 3, L]
+        x = parent.x @ n_t - dot(points, normals)[:, None, :] - radius[None, :, None]
+        xd = parent.xd @ n_t
         mask = _bank_mask(context.get(self.mask_key), parent.mask, b, p_count, l_count, x.device)
         return TaskState(
             x=x.reshape(b, -1, 1),
