@@ -189,6 +189,7 @@ class RMPTree(nn.Module):
         self.dof = dof
         self.eps_rel, self.eps_abs, self.max_accel = eps_rel, eps_abs, max_accel
         self._names: set[str] = {"root"}
+        self._structure = None
         self.root = Node("root", None, self)
 
     # ---- building -------------------------------------------------------------------------
@@ -196,6 +197,14 @@ class RMPTree(nn.Module):
         if name in self._names:
             raise ValueError(f"RMP tree already has a node or leaf named '{name}'")
         self._names.add(name)
+        self._structure = None  # node order and context spec are rebuilt on the next call
+
+    def _cached_structure(self) -> tuple[list[tuple[Node, Node]], tuple[dict[str, tuple[int | str | None, ...]], set[str]]]:
+        """``(parent, node)`` order and context spec, computed once per tree shape (Python overhead
+        dominates small batches)."""
+        if self._structure is None:
+            self._structure = (list(self.nodes()), self.context_spec())
+        return self._structure
 
     def add_map(self, name: str, task_map: TaskMap) -> Node:
         """Add a space under the root (configuration space)."""
@@ -247,7 +256,7 @@ class RMPTree(nn.Module):
         for size in batch:
             b *= size
         context = dict(context or {})
-        spec, optional = self.context_spec()
+        spec, optional = self._cached_structure()[1]
         flat: dict[str, Tensor] = {}
         sizes: dict[str, tuple[int, str]] = {}
         for key, trailing in spec.items():
@@ -287,11 +296,12 @@ class RMPTree(nn.Module):
         batch, q, qd, ctx = self._prepare(q, qd, context)
         clock = _Clock(timings, q.device)
         states: dict[str, object] = {"root": TaskState.root(q, qd)}
-        for parent, node in self.nodes():
+        order = self._cached_structure()[0]
+        for parent, node in order:
             states[node.name] = node.task_map(states[parent.name], ctx)
             clock.lap(node.task_map.stage)
         outputs: list[tuple[str, str, LeafOutput]] = []
-        for node in [self.root] + [n for _, n in self.nodes()]:
+        for node in [self.root] + [n for _, n in order]:
             for name, leaf in node.leaves.items():
                 outputs.append((name, node.name, leaf(states[node.name], ctx)))
         clock.lap("leaves")
@@ -301,7 +311,6 @@ class RMPTree(nn.Module):
         n = self.dof
         result = RMPResult(qdd=qdd.reshape(*batch, n), force=force.reshape(*batch, n), metric=metric.reshape(*batch, n, n))
         if keep:
-            n = self.dof
             result.states = states
             result.leaf_outputs = {name: out for name, _, out in outputs}
             for name, node_name, out in outputs:
@@ -317,7 +326,7 @@ class RMPTree(nn.Module):
         ref = states["root"].x
         force = torch.zeros(ref.shape[0], self.dof, dtype=ref.dtype, device=ref.device)
         metric = torch.zeros(ref.shape[0], self.dof, self.dof, dtype=ref.dtype, device=ref.device)
-        order = [("", self.root)] + [(p.name, n) for p, n in self.nodes()]
+        order = [("", self.root)] + [(p.name, n) for p, n in self._cached_structure()[0]]
         for parent_name, node in reversed(order):
             if node.name not in blocks:
                 continue
