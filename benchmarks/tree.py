@@ -25,8 +25,12 @@ from rmp_torch import build_rmp_vices_tree, robots
 from rmp_torch.scenes import random_context
 
 
-def time_call(fn, repeats: int, warmup: int = 2) -> float:
-    """Median seconds per call of ``fn`` over ``repeats`` (after ``warmup``)."""
+def time_call(fn, repeats: int, warmup: int = 2, best: bool = False) -> float:
+    """Median (or, with ``best``, minimum) seconds per call of ``fn`` over ``repeats`` (after ``warmup``).
+
+    The minimum is reported alongside the median because this shared 2-core machine has noisy
+    neighbours: the median moves by ±30 % between runs, the minimum by a few per cent.
+    """
     for _ in range(warmup):
         fn()
     samples = []
@@ -35,7 +39,7 @@ def time_call(fn, repeats: int, warmup: int = 2) -> float:
         fn()
         samples.append(time.perf_counter() - start)
     samples.sort()
-    return samples[len(samples) // 2]
+    return samples[0] if best else samples[len(samples) // 2]
 
 
 def phase_split(tree, q, qd, ctx, repeats: int) -> dict[str, float]:
@@ -67,6 +71,9 @@ def main() -> None:
             q, qd, ctx = random_context(robot, batch, torch.Generator().manual_seed(args.seed), dtype, base_position=(0.1, -0.2, 0.3))
             repeats = max(3, min(50, 20000 // batch)) if not args.quick else max(3, min(20, 4000 // batch))
             seconds = time_call(lambda q=q, qd=qd, ctx=ctx: tree(q, qd, ctx), repeats)
+            results[f"us_per_env_b{batch}_{tag}_min"] = round(
+                time_call(lambda q=q, qd=qd, ctx=ctx: tree(q, qd, ctx), repeats, warmup=0, best=True) / batch * 1e6, 3
+            )
             split = phase_split(tree, q, qd, ctx, max(2, repeats // 2))
             us_env = seconds / batch * 1e6
             results[f"us_per_env_b{batch}_{tag}"] = round(us_env, 3)
@@ -86,8 +93,10 @@ def main() -> None:
             tree(qi, qdi, ci)
 
     loop_us_env = time_call(loop, 3, warmup=1) / loop_states * 1e6
+    results["loop_us_per_env_f32_min"] = round(time_call(loop, 3, warmup=0, best=True) / loop_states * 1e6, 3)
     results["loop_us_per_env_f32"] = round(loop_us_env, 3)
     results["speedup_vs_loop_b1024"] = round(loop_us_env / results["us_per_env_b1024_f32"], 2)
+    results["speedup_vs_loop_b1024_min"] = round(results["loop_us_per_env_f32_min"] / results["us_per_env_b1024_f32_min"], 2)
 
     if not args.quick and not args.no_compile:
         q, qd, ctx = random_context(robot, 1024, torch.Generator().manual_seed(args.seed), torch.float32, base_position=(0.1, -0.2, 0.3))
@@ -97,6 +106,8 @@ def main() -> None:
         out = compiled(q, qd, ctx).qdd
         results["compile_seconds"] = round(time.perf_counter() - start, 1)
         results["us_per_env_b1024_f32_compiled"] = round(time_call(lambda: compiled(q, qd, ctx), 20) / 1024 * 1e6, 3)
+        results["us_per_env_b1024_f32_compiled_min"] = round(time_call(lambda: compiled(q, qd, ctx), 20, best=True) / 1024 * 1e6, 3)
+        results["us_per_env_b1024_f32_eager_same_phase"] = round(time_call(lambda: tree(q, qd, ctx), 20) / 1024 * 1e6, 3)
         results["compiled_max_rel_diff_f32"] = float((out - reference).norm(dim=-1).max() / reference.norm(dim=-1).max())
 
     print(f"{'dtype':5} {'B':>5} {'ms/call':>9} {'us/env':>9}   phases (ms/call)")
