@@ -16,24 +16,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 import torch
+from timing import time_call
 from torch.func import jvp
 
 from rmp_torch import robots
 from rmp_torch.kinematics import SerialKinematics, points_on_links
 from rmp_torch.scenes import random_joint_state
-
-
-def median_seconds(fn, repeats: int) -> float:
-    fn()
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - start)
-    return sorted(samples)[len(samples) // 2]
 
 
 def make_paths(kin: SerialKinematics, q: torch.Tensor, qd: torch.Tensor, link_index: torch.Tensor, local: torch.Tensor):
@@ -74,8 +64,8 @@ def main() -> None:
         analytic, forward_ad = make_paths(kin, q, qd, link_index, local32)
 
         repeats = 5 if args.quick else 20
-        t_an = median_seconds(analytic, repeats)
-        t_ad = median_seconds(forward_ad, repeats)
+        t_an = time_call(analytic, repeats, warmup=1)
+        t_ad = time_call(forward_ad, repeats, warmup=1)
         j_an, c_an = analytic()
         j_ad, c_ad = forward_ad()
         results[f"analytic_us_per_env_b{batch}"] = round(t_an / batch * 1e6, 3)

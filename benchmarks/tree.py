@@ -20,26 +20,10 @@ import platform
 import time
 
 import torch
+from timing import time_call
 
 from rmp_torch import build_rmp_vices_tree, robots
 from rmp_torch.scenes import random_context
-
-
-def time_call(fn, repeats: int, warmup: int = 2, best: bool = False) -> float:
-    """Median (or, with ``best``, minimum) seconds per call of ``fn`` over ``repeats`` (after ``warmup``).
-
-    The minimum is reported alongside the median because this shared 2-core machine has noisy
-    neighbours: the median moves by ±30 % between runs, the minimum by a few per cent.
-    """
-    for _ in range(warmup):
-        fn()
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - start)
-    samples.sort()
-    return samples[0] if best else samples[len(samples) // 2]
 
 
 def phase_split(tree, q, qd, ctx, repeats: int) -> dict[str, float]:
