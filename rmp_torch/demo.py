@@ -106,22 +106,18 @@ def reach_rollout(robot: robots.SerialRobot, full_tree: bool, seconds: float) ->
     limits = robot.torque_limits
     mass = np.zeros((model.nv, model.nv))
     cp = robot.control_points
+    cp_bodies = np.array([model.body(robot.link_names[k]).id for k in cp.link_index])
     clearance = np.inf
     for _ in range(int(seconds / model.opt.timestep)):
         q = torch.as_tensor(data.qpos.copy(), dtype=f64)[None]
         qd = torch.as_tensor(data.qvel.copy(), dtype=f64)[None]
         with torch.no_grad():
-            result = tree(q, qd, ctx, keep=full_tree)
+            result = tree(q, qd, ctx)
         mujoco.mj_fullM(model, data, mass)
         tau = mass @ result.qdd[0].numpy() + data.qfrc_bias
         data.ctrl[:] = np.clip(tau, -limits, limits)
         mujoco.mj_step(model, data)
-        centres = np.stack(
-            [
-                data.xpos[model.body(robot.link_names[k]).id] + data.xmat[model.body(robot.link_names[k]).id].reshape(3, 3) @ c
-                for k, c in zip(cp.link_index, cp.local_centers)
-            ]
-        )
+        centres = data.xpos[cp_bodies] + np.einsum("pij,pj->pi", data.xmat[cp_bodies].reshape(-1, 3, 3), cp.local_centers)
         clearance = min(clearance, float((np.linalg.norm(centres - sphere, axis=1) - 0.05 - cp.radii).min()))
     return {"final_error_m": float(np.linalg.norm(data.site(robot.ee_site).xpos - goal)), "min_clearance_m": clearance}
 
