@@ -1,0 +1,569 @@
+"""Door opening with the Jaco 2 (paper §IV-A-2, VICES door task): the pure MuJoCo / numpy parts.
+
+The scene, its RMP planes, the reward, the observation vector and the evaluation obstacles. The
+batched TorchRL base env (``envs/base.py``) owns the ``MjData`` and the episode logic and calls
+these functions; nothing here needs torch.
+
+Layout (world frame, metres; the robot base sits at :data:`BASE_POS` = ``(0, 0, 0.80)``, unrotated,
+on a pedestal; the floor is the plane ``z = 0``)::
+
+      +y                         |  door, closed: front face in the plane x = 0.65, y in [0.10, 0.50]
+       ^                         |
+       |                         o  hinge: vertical axis through (0.65, 0.10), post just below it
+  base o----> +x
+       table top z = 0.75, x in [0.15, 0.95], y in [-0.60, 0.60]
+
+* The table top is 5 cm below the base; its front edge 15 cm in front of the base axis.
+* The door is a 0.40 (wide) × 0.30 (high) × 0.02 m panel (2 kg), 1 cm above the table, hinged about
+  a vertical axis through its front (robot-side) hinge edge. It **opens towards the robot**
+  (positive hinge angle turns the free edge towards ``-x``), as a pull door: the paper places the
+  obstacles "at a distance in front of the door to ensure that it can still swing open", and its
+  RMP tree keeps the arm off the panel's front face, which only makes sense if the panel swings
+  into the arm's workspace. The panel is low (a cabinet door) so that the forearm clears its top
+  edge while the hand pulls: with a 0.50 m panel the scripted pull of the tests jams the forearm on
+  the top edge at ≈ 0.66 rad, short of the 1.04 rad success angle.
+* The hinge sits 10 cm to the side (+y) of the base axis. The RMP tree sees the panel as an
+  infinite half-space, and the base's signed distance to it is ``0.65 cos θ + 0.10 sin θ``: positive
+  (≥ 0.10 m) over the whole range. A hinge at ``y = -0.20`` (the door centred on the arm) would put
+  the base behind the panel's plane from θ ≈ 1.27 rad on.
+* The handle is a T: a horizontal stem sticking 16 cm out of the panel towards the robot, 32 cm
+  from the hinge and 15 cm above the base, and a horizontal grip bar (20 cm, parallel to the panel)
+  at its tip; both 1.2 cm in radius. The Jaco hand (a capsule of radius 4.5 cm pointing down at
+  the home posture) hooks it by dropping into the 14.8 cm gap between grip and panel and pulling,
+  or pushes the stem sideways towards the hinge.
+* Hinge ``door_hinge``: range ``0 … π/2`` rad, damping 10 N·m·s/rad (VICES, shared/FACTS.md),
+  friction loss 1 N·m (so the door stays where it is left), armature 0.01 kg·m², no spring: the
+  closed door rests on its lower limit.
+* Two obstacle slots (mocap bodies carrying a 5 cm sphere each) are parked at ``z = -10`` when
+  unused, so the N ``MjData`` of one ``MjModel`` place them independently (:func:`set_obstacles`).
+  Contact bits follow ``envs/scene.py``: floor ``contype 2``, obstacles ``contype 4``, both
+  ``conaffinity 1``: they touch the robot and the task objects, never each other.
+
+:func:`build_door_spec` builds the whole scene; :func:`add_door_task` adds only the pedestal, table
+and door to a spec that already holds the robot (base at :data:`BASE_POS`), floor and obstacle
+slots, as the base env's ``_build_task_scene`` hook needs. The shared work-cell pieces (pedestal,
+table, obstacle slots, end-effector readout, rejection sampler) live here too; :mod:`envs.block`
+reuses them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+
+import mujoco
+import numpy as np
+
+from rmp_torch.robots import jaco2
+from rmp_torch.robots.serial_robot import SerialRobot
+
+# ---- work cell (shared with envs.block) -------------------------------------------------------
+
+#: Robot base position, m (world), unrotated. Pass it as the base env's ``base_pos``.
+BASE_POS = np.array([0.0, 0.0, 0.80])
+BASE_Z = float(BASE_POS[2])
+#: Pedestal top, m: 3 cm below the base so the base capsule (reaching 2.5 cm below the base
+#: origin) does not touch it; contacts between two static bodies are filtered anyway.
+PEDESTAL_TOP_Z = BASE_Z - 0.03
+#: Table top height, m: 5 cm below the base, so the hand pointing down can push a 5 cm block at
+#: mid-height and still reach the far edge of the task regions.
+TABLE_TOP_Z = BASE_Z - 0.05
+#: Table top extent ``(x_min, x_max, y_min, y_max)``, m. The front edge stays 10 cm clear of the base capsule.
+TABLE_EXTENT = (0.15, 0.95, -0.60, 0.60)
+#: Table friction (sliding, torsional, rolling); MuJoCo uses the larger of the two geoms' values.
+TABLE_FRICTION = (0.6, 0.005, 0.0001)
+#: Contact bits of the floor and the obstacles (those of ``envs/scene.py``); the robot's capsules are 1/1.
+FLOOR_CONTYPE, OBSTACLE_CONTYPE = 2, 4
+
+#: Obstacle sphere radius, m (paper: "two spherical obstacles with a radius of 5 cm").
+OBSTACLE_RADIUS = 0.05
+#: Number of obstacle slots in every scene.
+N_OBSTACLE_SLOTS = 2
+#: Where unused obstacles are parked, m: far below the floor. Mocap geoms are static, and MuJoCo
+#: never tests two static geoms against each other, so a parked sphere makes no contact.
+OBSTACLE_PARK = np.array([0.0, 0.0, -10.0])
+#: Mocap body and geom names of the obstacle slots (as ``envs/scene.py`` names them).
+OBSTACLE_BODIES = tuple(f"obstacle_{k}" for k in range(N_OBSTACLE_SLOTS))
+OBSTACLE_GEOMS = tuple(f"obstacle_{k}_geom" for k in range(N_OBSTACLE_SLOTS))
+
+# ---- door geometry (world frame; see the module docstring) --------------------------------------
+
+#: Hinge axis position (x, y), m; the axis is vertical and lies in the panel's front face.
+HINGE_XY = (0.65, 0.10)
+#: Panel width (along +y from the hinge when closed), thickness (behind the front face), height, m.
+PANEL_WIDTH, PANEL_THICKNESS, PANEL_HEIGHT = 0.40, 0.02, 0.30
+#: Panel bottom, m: 1 cm above the table so the swinging door never rubs on it.
+PANEL_BOTTOM_Z = TABLE_TOP_Z + 0.01
+#: Handle: stem offset along the panel from the hinge, stem length, grip half-length, bar radius (m), height (m, world).
+HANDLE_OFFSET, HANDLE_STEM_LENGTH, HANDLE_GRIP_HALF, HANDLE_RADIUS = 0.32, 0.16, 0.10, 0.012
+HANDLE_Z = BASE_Z + 0.15
+#: Hinge joint range (rad), damping (N·m·s/rad), friction loss (N·m), armature (kg·m²).
+HINGE_RANGE = (0.0, np.pi / 2)
+HINGE_DAMPING, HINGE_FRICTIONLOSS, HINGE_ARMATURE = 10.0, 1.0, 0.01
+#: Door panel mass, kg (the handle adds 0.2 kg).
+PANEL_MASS = 2.0
+#: Hinge post (door frame) centre (x, y) and radius, m: 3 cm to the -y side of the hinge axis,
+#: where no part of the panel goes for any angle in the range.
+POST_XY, POST_RADIUS = (HINGE_XY[0] + 0.01, HINGE_XY[1] - 0.03), 0.015
+
+#: Geoms that the hand may touch without it being a collision (the task object).
+DOOR_TASK_GEOMS = frozenset({"door_panel", "door_handle", "door_handle_grip"})
+#: The robot geoms allowed to touch the task geoms (the hand pushing / hooking).
+HAND_GEOMS = frozenset({"hand_geom"})
+
+
+def allowed_contact_pairs(
+    model: mujoco.MjModel, task_geoms: frozenset[str], hand_geoms: frozenset[str] = HAND_GEOMS
+) -> list[tuple[int, int]]:
+    """Geom-id pairs ``(hand geom, task geom)`` whose contacts are not collisions (the base env's hook)."""
+    return [(model.geom(h).id, model.geom(t).id) for h in sorted(hand_geoms) for t in sorted(task_geoms)]
+
+
+def add_floor_and_light(spec: mujoco.MjSpec) -> None:
+    """The floor plane ``z = 0`` (geom ``floor``) and a light, as ``envs/scene.py`` does for the base env."""
+    spec.worldbody.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[3.0, 3.0, 0.1],
+        rgba=[0.8, 0.8, 0.8, 1],
+        contype=FLOOR_CONTYPE,
+        conaffinity=1,
+    )
+    spec.worldbody.add_light(name="light", pos=[0.5, 0, 2.5], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+
+
+def add_table(spec: mujoco.MjSpec) -> None:
+    """Add the pedestal under the base and the table (geoms ``pedestal``, ``table``) to ``spec``'s world body."""
+    world = spec.worldbody
+    ped_half = 0.5 * PEDESTAL_TOP_Z
+    world.add_geom(
+        name="pedestal", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.10, 0.10, ped_half], pos=[0, 0, ped_half], rgba=[0.4, 0.4, 0.4, 1]
+    )
+    x0, x1, y0, y1 = TABLE_EXTENT
+    half_h = 0.5 * TABLE_TOP_Z
+    world.add_geom(
+        name="table",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[0.5 * (x1 - x0), 0.5 * (y1 - y0), half_h],
+        pos=[0.5 * (x0 + x1), 0.5 * (y0 + y1), half_h],
+        friction=list(TABLE_FRICTION),
+        rgba=[0.6, 0.45, 0.3, 1],
+    )
+
+
+def add_obstacle_slots(spec: mujoco.MjSpec) -> None:
+    """Add :data:`N_OBSTACLE_SLOTS` mocap bodies with a collidable sphere (radius :data:`OBSTACLE_RADIUS`), parked."""
+    for body_name, geom_name in zip(OBSTACLE_BODIES, OBSTACLE_GEOMS):
+        body = spec.worldbody.add_body(name=body_name, mocap=True, pos=OBSTACLE_PARK.tolist())
+        body.add_geom(
+            name=geom_name,
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[OBSTACLE_RADIUS, 0, 0],
+            contype=OBSTACLE_CONTYPE,
+            conaffinity=1,
+            rgba=[0.9, 0.1, 0.1, 1],
+        )
+
+
+def set_obstacles(model: mujoco.MjModel, data: mujoco.MjData, centres: np.ndarray | None) -> None:
+    """Place the obstacle slots of one ``data`` at ``centres`` ``[k, 3]`` (world, m; ``k ≤`` slots); park the rest.
+
+    Mocap positions live in ``MjData``, so every env of a batch sharing one ``MjModel`` has its own
+    obstacles. Call ``mj_forward`` afterwards for the geoms' ``xpos`` to follow.
+    """
+    centres = np.zeros((0, 3)) if centres is None else np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    if len(centres) > N_OBSTACLE_SLOTS:
+        raise ValueError(f"centres: {len(centres)} obstacles for {N_OBSTACLE_SLOTS} slots")
+    for k, name in enumerate(OBSTACLE_BODIES):
+        mocap = int(model.body_mocapid[model.body(name).id])
+        data.mocap_pos[mocap] = centres[k] if k < len(centres) else OBSTACLE_PARK
+
+
+def ee_kinematics(model: mujoco.MjModel, data: mujoco.MjData, site: str = "ee_site") -> tuple[np.ndarray, ...]:
+    """End-effector pose and velocity of one ``data`` (after ``mj_forward`` / ``mj_step``), world frame.
+
+    Returns:
+        ``pos [3]`` (m), ``quat [4]`` (w x y z, unit, sign fixed to ``w ≥ 0``), ``linvel [3]`` (m/s),
+        ``angvel [3]`` (rad/s).
+    """
+    sid = model.site(site).id
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, data.site_xmat[sid])
+    quat = quat if quat[0] >= 0 else -quat  # q and -q are one rotation; keep the observation continuous near identity
+    vel = np.zeros(6)
+    # flg_local=0: world-aligned frame at the site, [angular, linear]
+    mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, sid, vel, 0)
+    return data.site_xpos[sid].copy(), quat, vel[3:].copy(), vel[:3].copy()
+
+
+# ---- scene --------------------------------------------------------------------------------------
+
+
+def add_door_task(spec: mujoco.MjSpec) -> None:
+    """Add the pedestal, table and door to ``spec`` (which holds the robot with its base at :data:`BASE_POS`).
+
+    Names: joint ``door_hinge``; geoms ``door_panel``, ``door_handle`` (stem), ``door_handle_grip``,
+    ``door_frame`` (the fixed post beside the hinge), ``pedestal``, ``table``; sites ``handle_site``
+    (grip centre) and ``panel_site`` (on the hinge line, in the front face, at handle height).
+    """
+    add_table(spec)
+    hx, hy = HINGE_XY
+    top_z = PANEL_BOTTOM_Z + PANEL_HEIGHT
+    spec.worldbody.add_geom(
+        name="door_frame",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[POST_RADIUS, 0.5 * (top_z - TABLE_TOP_Z), 0],
+        pos=[POST_XY[0], POST_XY[1], 0.5 * (top_z + TABLE_TOP_Z)],
+        rgba=[0.3, 0.2, 0.1, 1],
+    )
+    # door frame: origin on the hinge axis at z = 0, x along the panel normal (away from the robot), y along the panel
+    door = spec.worldbody.add_body(name="door", pos=[hx, hy, 0.0])
+    door.add_joint(
+        name="door_hinge",
+        type=mujoco.mjtJoint.mjJNT_HINGE,
+        axis=[0, 0, 1],
+        range=list(HINGE_RANGE),
+        damping=HINGE_DAMPING,
+        frictionloss=HINGE_FRICTIONLOSS,
+        armature=HINGE_ARMATURE,
+    )
+    door.add_geom(
+        name="door_panel",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[0.5 * PANEL_THICKNESS, 0.5 * PANEL_WIDTH, 0.5 * PANEL_HEIGHT],
+        pos=[0.5 * PANEL_THICKNESS, 0.5 * PANEL_WIDTH, PANEL_BOTTOM_Z + 0.5 * PANEL_HEIGHT],
+        mass=PANEL_MASS,
+        rgba=[0.55, 0.35, 0.2, 1],
+    )
+    grip_x = -HANDLE_STEM_LENGTH
+    door.add_geom(
+        name="door_handle",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        fromto=[0.0, HANDLE_OFFSET, HANDLE_Z, grip_x, HANDLE_OFFSET, HANDLE_Z],
+        size=[HANDLE_RADIUS, 0, 0],
+        mass=0.1,
+        rgba=[0.8, 0.8, 0.1, 1],
+    )
+    door.add_geom(
+        name="door_handle_grip",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        fromto=[grip_x, HANDLE_OFFSET - HANDLE_GRIP_HALF, HANDLE_Z, grip_x, HANDLE_OFFSET + HANDLE_GRIP_HALF, HANDLE_Z],
+        size=[HANDLE_RADIUS, 0, 0],
+        mass=0.1,
+        rgba=[0.8, 0.8, 0.1, 1],
+    )
+    door.add_site(name="handle_site", pos=[grip_x, HANDLE_OFFSET, HANDLE_Z], size=[0.01, 0, 0])
+    door.add_site(name="panel_site", pos=[0.0, 0.0, HANDLE_Z], size=[0.01, 0, 0])
+
+
+def build_door_spec(robot: SerialRobot | None = None) -> mujoco.MjSpec:
+    """The door-opening scene: the arm (base at :data:`BASE_POS`), floor, pedestal, table, door, 2 obstacle slots.
+
+    Names as in :func:`add_door_task`, plus geom ``floor`` and the mocap bodies :data:`OBSTACLE_BODIES`
+    (geoms :data:`OBSTACLE_GEOMS`). The robot comes first, so its ``qpos``/``qvel`` are ``[0:7]`` and
+    the hinge's is ``[7]``. Time step 2 ms (VICES). Compile with ``spec.compile()``.
+    """
+    robot = robot or jaco2()
+    spec = robot.spec(BASE_POS)
+    spec.option.timestep = 0.002
+    add_floor_and_light(spec)
+    add_door_task(spec)
+    add_obstacle_slots(spec)
+    return spec
+
+
+def door_hinge_state(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[float, float]:
+    """Hinge angle (rad, 0 = closed, positive = open towards the robot) and angular velocity (rad/s)."""
+    jid = model.joint("door_hinge").id
+    return float(data.qpos[model.jnt_qposadr[jid]]), float(data.qvel[model.jnt_dofadr[jid]])
+
+
+def door_planes_from_angle(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched :func:`door_planes`: ``angle [N]`` (rad) → ``points [N, 2, 3]`` (m) and unit ``normals [N, 2, 3]``, world frame.
+
+    Row 0 is the table top (a point on the top surface, normal ``+z``); row 1 is the door panel's
+    front face: a point on the hinge line (which lies in the front face), normal
+    ``R_z(θ) · (−1, 0, 0) = (−cos θ, −sin θ, 0)``, pointing into free space towards the robot.
+    """
+    angle = np.asarray(angle, dtype=np.float64).reshape(-1)
+    n = len(angle)
+    points = np.empty((n, 2, 3))
+    points[:, 0] = [0.5 * (TABLE_EXTENT[0] + TABLE_EXTENT[1]), 0.0, TABLE_TOP_Z]
+    points[:, 1] = [HINGE_XY[0], HINGE_XY[1], HANDLE_Z]
+    normals = np.zeros((n, 2, 3))
+    normals[:, 0, 2] = 1.0
+    normals[:, 1, 0] = -np.cos(angle)
+    normals[:, 1, 1] = -np.sin(angle)
+    return points, normals
+
+
+def door_planes(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+    """The RMP tree's two half-spaces for the door task (table top, door front face), world frame.
+
+    Computed from the current hinge angle in ``data.qpos`` (no ``mj_forward`` needed: the door body
+    hangs from the world, so only the angle moves the panel); see :func:`door_planes_from_angle`.
+
+    Returns:
+        ``points [2, 3]`` (m) and unit ``normals [2, 3]``.
+    """
+    angle, _ = door_hinge_state(model, data)
+    points, normals = door_planes_from_angle(np.array([angle]))
+    return points[0], normals[0]
+
+
+# ---- reward and observation ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DoorReward:
+    """Door reward terms (VICES door task, shared/FACTS.md), per control tick.
+
+    ``r = reach · (1 − tanh(reach_scale · d)) + progress · clip(θ / θ_open, 0, 1) − speed · |θ̇|
+    + success · [θ ≥ θ_open and |θ̇| < still_speed]``
+
+    Attributes:
+        reach: handle-approach weight (0.5).
+        reach_scale: 1/m inside the tanh (3).
+        progress: weight of the opening progress, the fraction of the target angle reached (30).
+        speed: weight of the hinge speed penalty, per rad/s (10): discourages slamming the door.
+        success: bonus while the door is open and still (500).
+        open_angle: target angle, rad (1.04 ≈ 60°, VICES "≈1.04 rad").
+        still_speed: "still" threshold on |θ̇|, rad/s (0.05; our choice, the source gives none).
+    """
+
+    reach: float = 0.5
+    reach_scale: float = 3.0
+    progress: float = 30.0
+    speed: float = 10.0
+    success: float = 500.0
+    open_angle: float = 1.04
+    still_speed: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("reach", "reach_scale", "progress", "speed", "success", "open_angle", "still_speed"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"DoorReward.{name} must be finite and >= 0, got {value}")
+        if self.open_angle > HINGE_RANGE[1]:
+            raise ValueError(f"DoorReward.open_angle {self.open_angle} rad is beyond the hinge range {HINGE_RANGE}")
+
+
+def door_success(angle: np.ndarray, angular_velocity: np.ndarray, config: DoorReward = DoorReward()) -> np.ndarray:
+    """``[N]`` bool: the door is open (``θ ≥ open_angle``) and still (``|θ̇| < still_speed``)."""
+    angle, angular_velocity = np.asarray(angle, dtype=np.float64), np.asarray(angular_velocity, dtype=np.float64)
+    return (angle >= config.open_angle) & (np.abs(angular_velocity) < config.still_speed)
+
+
+def door_reward(
+    angle: np.ndarray, angular_velocity: np.ndarray, hand_handle_distance: np.ndarray, config: DoorReward = DoorReward()
+) -> np.ndarray:
+    """Per-tick door reward (:class:`DoorReward`), vectorised over envs.
+
+    Args:
+        angle: ``[N]`` hinge angle θ, rad (0 closed).
+        angular_velocity: ``[N]`` hinge velocity θ̇, rad/s.
+        hand_handle_distance: ``[N]`` distance end-effector site → ``handle_site``, m.
+        config: the weights.
+
+    Returns:
+        ``[N]`` reward. Safety penalties (collision, joint limit) are the base env's.
+    """
+    angle = np.asarray(angle, dtype=np.float64)
+    angular_velocity = np.asarray(angular_velocity, dtype=np.float64)
+    d = np.asarray(hand_handle_distance, dtype=np.float64)
+    reach = config.reach * (1.0 - np.tanh(config.reach_scale * d))
+    progress = config.progress * np.clip(angle / config.open_angle, 0.0, 1.0)
+    speed = config.speed * np.abs(angular_velocity)
+    return reach + progress - speed + config.success * door_success(angle, angular_velocity, config)
+
+
+#: Layout of :func:`door_observation` (world frame): name → slice.
+DOOR_OBS_LAYOUT = {
+    "ee_pos": slice(0, 3),  # m
+    "ee_quat": slice(3, 7),  # w x y z
+    "ee_linvel": slice(7, 10),  # m/s
+    "ee_angvel": slice(10, 13),  # rad/s
+    "handle_pos": slice(13, 16),  # m, handle_site (grip centre)
+    "hinge_angle": slice(16, 17),  # rad
+    "hinge_velocity": slice(17, 18),  # rad/s
+}
+DOOR_OBS_DIM = 18
+
+
+def door_observation(
+    ee_pos: np.ndarray,
+    ee_quat: np.ndarray,
+    ee_linvel: np.ndarray,
+    ee_angvel: np.ndarray,
+    handle_pos: np.ndarray,
+    angle: np.ndarray,
+    angular_velocity: np.ndarray,
+) -> np.ndarray:
+    """``[N, 18]`` agent observation (layout :data:`DOOR_OBS_LAYOUT`), from ``[N, k]`` arrays (world frame).
+
+    ``ee_pos [N,3]``, ``ee_quat [N,4]`` (w x y z), ``ee_linvel [N,3]``, ``ee_angvel [N,3]``,
+    ``handle_pos [N,3]``, ``angle [N]``, ``angular_velocity [N]``.
+    """
+    parts = [ee_pos, ee_quat, ee_linvel, ee_angvel, handle_pos, np.asarray(angle)[..., None], np.asarray(angular_velocity)[..., None]]
+    return np.concatenate([np.asarray(p, dtype=np.float64) for p in parts], axis=-1)
+
+
+def door_observation_from_data(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """``[18]`` observation of one ``data`` (after ``mj_forward`` / ``mj_step``)."""
+    pos, quat, linvel, angvel = ee_kinematics(model, data)
+    angle, velocity = door_hinge_state(model, data)
+    handle = data.site("handle_site").xpos
+    obs = door_observation(pos[None], quat[None], linvel[None], angvel[None], handle[None], np.array([angle]), np.array([velocity]))
+    return obs[0]
+
+
+# ---- evaluation obstacles -----------------------------------------------------------------------
+
+#: Bounding volume of the door task's obstacle centres ``[[x0, y0, z0], [x1, y1, z1]]`` (world, m):
+#: the space between the arm and the door that the arm crosses to reach and pull the handle.
+#: Rejection sampling removes the door's swing, the handle's path, the table and the arm at home.
+DOOR_OBSTACLE_VOLUME = np.array([[0.15, -0.50, TABLE_TOP_Z + 0.08], [0.60, 0.50, BASE_Z + 0.60]])
+#: Clearance between an obstacle's surface and the swept door, the table, the arm at home, or another obstacle, m.
+OBSTACLE_CLEARANCE = 0.03
+#: Extra clearance around the handle's path, m: room for the hand (capsule radius 4.5 cm) riding on it.
+HANDLE_PATH_CLEARANCE = 0.045 + 0.03
+#: Angle step (rad) of the discretised swing. A door point at radius R from the axis is at most
+#: ``R · step / 2`` from a sampled pose: < 2.5 mm for the grip's far end (R ≈ 0.47 m), inside the clearance.
+_SWING_STEP = 0.01
+
+
+def segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance ``[..., ]`` of ``points [..., 3]`` to the segment ``a b`` (``[3]`` each, or broadcastable ``[..., 3]``)."""
+    ab = b - a
+    t = np.clip(np.sum((points - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(points - (a + t[..., None] * ab), axis=-1)
+
+
+def _box_distance(points: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Distance ``[...]`` of ``points [..., 3]`` to an axis-aligned box (0 inside)."""
+    q = np.abs(points - centre) - half
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+
+
+def door_swing_distance(points: np.ndarray, max_angle: float = HINGE_RANGE[1]) -> np.ndarray:
+    """Distance ``[M]`` (m) of ``points [M, 3]`` (world) to the volume swept by the door (panel and handle)
+    over hinge angles ``0 … max_angle`` (discretised every 0.01 rad; see :data:`_SWING_STEP`).
+
+    Each point is rotated into the door frame by ``−θ`` for every sampled θ and its distance to the
+    panel box and the two handle capsules is taken; the minimum over θ is returned.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    thetas = np.arange(0.0, max_angle + _SWING_STEP, _SWING_STEP)
+    thetas[-1] = min(thetas[-1], max_angle)
+    rel = points[None, :, :2] - np.asarray(HINGE_XY)  # [1, M, 2]
+    c, s = np.cos(thetas)[:, None], np.sin(thetas)[:, None]
+    # rotate by -theta: the point in the door body frame at that angle
+    local = np.stack(
+        [
+            c * rel[..., 0] + s * rel[..., 1],
+            -s * rel[..., 0] + c * rel[..., 1],
+            np.broadcast_to(points[None, :, 2], c.shape[:1] + points.shape[:1]),
+        ],
+        -1,
+    )
+    panel_c = np.array([0.5 * PANEL_THICKNESS, 0.5 * PANEL_WIDTH, PANEL_BOTTOM_Z + 0.5 * PANEL_HEIGHT])
+    panel_h = np.array([0.5 * PANEL_THICKNESS, 0.5 * PANEL_WIDTH, 0.5 * PANEL_HEIGHT])
+    d_panel = _box_distance(local, panel_c, panel_h)
+    stem_a, stem_b = np.array([0.0, HANDLE_OFFSET, HANDLE_Z]), np.array([-HANDLE_STEM_LENGTH, HANDLE_OFFSET, HANDLE_Z])
+    grip_a = np.array([-HANDLE_STEM_LENGTH, HANDLE_OFFSET - HANDLE_GRIP_HALF, HANDLE_Z])
+    grip_b = np.array([-HANDLE_STEM_LENGTH, HANDLE_OFFSET + HANDLE_GRIP_HALF, HANDLE_Z])
+    d_handle = np.minimum(segment_distance(local, stem_a, stem_b), segment_distance(local, grip_a, grip_b)) - HANDLE_RADIUS
+    return np.maximum(np.minimum(d_panel, d_handle), 0.0).min(axis=0)
+
+
+def handle_path(max_angle: float = HINGE_RANGE[1], num: int = 64) -> np.ndarray:
+    """``[num, 3]`` positions (world, m) of ``handle_site`` for hinge angles ``0 … max_angle``."""
+    thetas = np.linspace(0.0, max_angle, num)
+    r = np.array([-HANDLE_STEM_LENGTH, HANDLE_OFFSET])
+    c, s = np.cos(thetas), np.sin(thetas)
+    xy = np.asarray(HINGE_XY) + np.stack([c * r[0] - s * r[1], s * r[0] + c * r[1]], -1)
+    return np.concatenate([xy, np.full((num, 1), HANDLE_Z)], -1)
+
+
+def handle_path_distance(points: np.ndarray, max_angle: float = HINGE_RANGE[1]) -> np.ndarray:
+    """Distance ``[M]`` (m) of ``points [M, 3]`` to the handle's path (a polyline through :func:`handle_path`)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    path = handle_path(max_angle, 128)
+    return segment_distance(points[:, None, :], path[None, :-1], path[None, 1:]).min(axis=1)
+
+
+@lru_cache(maxsize=1)
+def _home_capsules() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """End points ``a, b [G, 3]`` (world) and radii ``[G]`` of the Jaco's capsules at its home posture, base at :data:`BASE_POS`."""
+    robot = jaco2()
+    model = robot.model
+    data = mujoco.MjData(model)
+    data.qpos[:] = robot.home
+    mujoco.mj_forward(model, data)
+    a, b, r = [], [], []
+    for g in range(model.ngeom):
+        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE:
+            continue
+        axis = data.geom_xmat[g].reshape(3, 3)[:, 2] * model.geom_size[g, 1]
+        a.append(BASE_POS + data.geom_xpos[g] - axis)
+        b.append(BASE_POS + data.geom_xpos[g] + axis)
+        r.append(model.geom_size[g, 0])
+    return np.array(a), np.array(b), np.array(r)
+
+
+def home_arm_distance(points: np.ndarray) -> np.ndarray:
+    """Distance ``[M]`` (m) of ``points [M, 3]`` (world) to the arm's capsules at ``robot.home`` (base at :data:`BASE_POS`)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    a, b, r = _home_capsules()
+    return (segment_distance(points[:, None, :], a[None], b[None]) - r[None]).min(axis=1)
+
+
+def rejection_sample(
+    rng: np.random.Generator,
+    volume: np.ndarray,
+    n: int,
+    keep: Callable[[np.ndarray], np.ndarray],
+    max_tries: int = 10_000,
+) -> np.ndarray:
+    """``n`` sphere centres ``[n, 3]`` drawn uniformly in ``volume`` (``[[lo], [hi]]``) where ``keep(centres [M,3]) → [M] bool``
+    holds and every pair is ≥ ``2 r + clearance`` apart. Candidates are drawn in batches of 64.
+
+    Raises ``RuntimeError`` if ``max_tries`` candidates gave no solution (a mis-specified volume).
+    """
+    chosen: list[np.ndarray] = []
+    tried = 0
+    while len(chosen) < n:
+        if tried >= max_tries:
+            raise RuntimeError(f"rejection_sample: no valid obstacle position in {max_tries} candidates; check the volume")
+        cand = rng.uniform(volume[0], volume[1], size=(64, 3))
+        tried += len(cand)
+        for c in cand[keep(cand)]:
+            if all(np.linalg.norm(c - o) >= 2 * OBSTACLE_RADIUS + OBSTACLE_CLEARANCE for o in chosen):
+                chosen.append(c)
+                if len(chosen) == n:
+                    break
+    return np.array(chosen).reshape(n, 3)
+
+
+def door_obstacle_ok(centres: np.ndarray) -> np.ndarray:
+    """``[M]`` bool: sphere centres ``[M, 3]`` that keep clear of the swept door, the handle's path, the table,
+    the hinge post and the arm at home (each by its clearance, see the module constants)."""
+    centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    r = OBSTACLE_RADIUS
+    ok = door_swing_distance(centres) >= r + OBSTACLE_CLEARANCE
+    ok &= handle_path_distance(centres) >= r + HANDLE_PATH_CLEARANCE
+    ok &= centres[:, 2] - r >= TABLE_TOP_Z + OBSTACLE_CLEARANCE
+    ok &= home_arm_distance(centres) >= r + OBSTACLE_CLEARANCE
+    ok &= np.linalg.norm(centres[:, :2] - np.asarray(POST_XY), axis=-1) >= POST_RADIUS + r + OBSTACLE_CLEARANCE
+    return ok
+
+
+def sample_door_obstacles(rng: np.random.Generator, n: int = N_OBSTACLE_SLOTS) -> np.ndarray:
+    """``[n, 3]`` obstacle centres (world, m; radius :data:`OBSTACLE_RADIUS`) for the door task's evaluation scenes.
+
+    Uniform in :data:`DOOR_OBSTACLE_VOLUME`, rejecting centres that fail :func:`door_obstacle_ok` or
+    overlap another obstacle: the door can swing through its whole range and the hand can follow the
+    handle. The same ``rng`` state gives the same centres.
+    """
+    return rejection_sample(rng, DOOR_OBSTACLE_VOLUME, n, door_obstacle_ok)
