@@ -41,7 +41,8 @@ those of the fresh state, never NaN.
 
 Subclasses provide the task: the scene (:meth:`_build_task_scene`), per-env randomisation
 (:meth:`_reset_task`), the observation vector (:meth:`_write_observation`), the reward and success
-(:meth:`_task_step`) and the allowed contacts.  Per-env randomness comes from ``self.rngs[i]``, numpy
+(:meth:`_task_step`), the allowed contacts and, for moving planes (a door panel), their per-tick
+update (:meth:`_update_planes`).  Per-env randomness comes from ``self.rngs[i]``, numpy
 generators seeded by :meth:`set_seed`, so the same seed and actions give identical rollouts.
 
 Stepping is a Python loop over N ``MjData`` sharing one ``MjModel`` (MuJoCo's Python calls hold the
@@ -266,6 +267,13 @@ class JacoBatchedEnv(EnvBase):
         (``self.observation_buffer``), after every tick and reset.  Parts that change only on resets or
         task events may instead be written into ``self.observation_buffer`` when they change."""
 
+    def _update_planes(self) -> bool:
+        """Per-tick hook for moving planes (a door panel): after every tick, reset and :meth:`refresh`
+        (after :meth:`_write_observation`), rewrite rows of ``self.plane_points`` / ``self.plane_normals``
+        from the current state and return ``True`` so the outputs are updated; the default (static planes,
+        written only on resets) returns ``False``."""
+        return False
+
     # ---- public helpers -------------------------------------------------------------------------
     def sensor(self, name: str) -> np.ndarray:
         """``[N, dim]`` float64 view of sensor ``name`` in the last gathered state."""
@@ -334,7 +342,8 @@ class JacoBatchedEnv(EnvBase):
             self._views += [d.sensordata, d.qfrc_bias[v0 : v0 + dof], d.M, d.warning.number]
         self._bias_col = model.nsensordata
         self._mass_col = self._bias_col + dof
-        self._warn_col = self._mass_col + model.nM
+        # d.M is MuJoCo's sparse CSR inertia, model.nC entries: fewer than model.nM in some scenes (a free joint: block task)
+        self._warn_col = self._mass_col + self.datas[0].M.size
         self._gather = np.zeros((n, self._warn_col + mujoco.mjtWarning.mjNWARNING))
         self._gather_flat = self._gather.reshape(-1)
         # absolute indices of the dense inertia entries in the flat gather buffer: one np.take for all envs
@@ -705,10 +714,14 @@ class JacoBatchedEnv(EnvBase):
         self._ints[:, 1] = self._joint_limit_count
 
     def _write_dynamic_outputs(self) -> None:
-        """Per-tick float outputs not unpacked by :meth:`_gather_state`: q, q̇, EE position, bias, observation."""
+        """Per-tick float outputs not unpacked by :meth:`_gather_state`: q, q̇, EE position, bias, observation
+        (and moving planes, :meth:`_update_planes`)."""
         self._state_block[:] = self._gather[:, : self._state_block.shape[1]]
         self._outv[("robot", "bias")][:] = self.arm.bias
         self._write_observation(self._outv["observation"])
+        if self._update_planes():
+            self._outv[("obstacles", "plane_points")][:] = self.plane_points
+            self._outv[("obstacles", "plane_normals")][:] = self.plane_normals
 
     def _write_static_outputs(self, env_ids: np.ndarray) -> None:
         """Outputs that change only on reset: base pose and obstacle geometry of ``env_ids``."""

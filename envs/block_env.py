@@ -1,0 +1,131 @@
+"""Block pushing (paper §IV-A-3) as a batched TorchRL env: :class:`BlockEnv`.
+
+The scene, reward, observation and samplers are those of :mod:`envs.block`; this module wires them
+into :class:`~envs.base.JacoBatchedEnv`:
+
+* scene: :func:`envs.block.add_block_task` (pedestal, table, 5 cm cube on a free joint, goal marker)
+  on the base env's robot / floor / lights / obstacle slots; the robot base sits at
+  :data:`envs.door.BASE_POS` on the pedestal (the default ``base_pos``; the samplers assume it);
+* per episode (``self.rngs[i]``): block start and goal from :func:`envs.block.sample_block_task`
+  (:func:`envs.block.set_block_task` puts them in the env's ``MjData``);
+* observation ``[N, 13]``: :func:`envs.block.block_observation` (layout :data:`envs.block.BLOCK_OBS_LAYOUT`):
+  EE position, quaternion (w x y z, sign fixed to ``w ≥ 0`` as :func:`envs.door.ee_kinematics` does),
+  block − EE and goal − block;
+* reward, per control tick: :func:`envs.block.block_reward` (paper eq. 7, weights ``reward_config``,
+  default :class:`envs.block.BlockReward`) of the new state plus the base env's safety penalties;
+  success (block centre within :data:`envs.block.GOAL_TOLERANCE` of the goal) terminates the episode;
+* allowed contacts: the hand (:data:`envs.door.HAND_GEOMS`) on the block (:data:`envs.block.BLOCK_TASK_GEOMS`);
+  every other robot contact (table, pedestal, obstacles, self) is a collision;
+* RMP plane (``P = 1``, masked in): the table top (:func:`envs.block.block_planes`).
+
+Evaluation variant (``eval_obstacles=True``): 2 spheres of radius 5 cm per episode from
+:func:`envs.block.sample_block_obstacles` for that episode's block and goal (mask 1).
+Training variant: parked, mask 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+
+from envs import block, door, scene
+from envs.base import JacoBatchedEnv
+
+#: Sensor the block task adds (after the robot's): the block centre (``block_site``), world frame.
+SENSOR_BLOCK_POS = "block_pos"
+
+
+class BlockEnv(JacoBatchedEnv):
+    """Push a 5 cm cube to a goal on the table; see the module docstring.
+
+    Args:
+        num_envs: ``N``.
+        eval_obstacles: 2 random spheres per episode (evaluation scenes) instead of parking them.
+        reward_config: the eq. 7 weights (:class:`envs.block.BlockReward`, validated).
+        **kwargs: :class:`~envs.base.JacoBatchedEnv` options (substeps, max_ticks, seed, …);
+            ``base_pos`` defaults to :data:`envs.door.BASE_POS`.
+    """
+
+    n_spheres = door.N_OBSTACLE_SLOTS
+    n_planes = 1
+    observation_size = block.BLOCK_OBS_DIM
+
+    def __init__(
+        self, num_envs: int = 1, *, eval_obstacles: bool = False, reward_config: block.BlockReward | None = None, **kwargs
+    ) -> None:
+        self.eval_obstacles = eval_obstacles
+        self.reward_config = reward_config if reward_config is not None else block.BlockReward()
+        kwargs.setdefault("base_pos", tuple(door.BASE_POS))
+        super().__init__(num_envs, **kwargs)
+
+    # ---- scene ----------------------------------------------------------------------------------
+    def _build_task_scene(self, spec: mujoco.MjSpec) -> None:
+        block.add_block_task(spec)
+        spec.add_sensor(
+            name=SENSOR_BLOCK_POS, type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="block_site"
+        )
+
+    def _allowed_contact_pairs(self) -> list[tuple[str, str]]:
+        return [(h, t) for h in sorted(door.HAND_GEOMS) for t in sorted(block.BLOCK_TASK_GEOMS)]
+
+    def _setup_task(self) -> None:
+        model = self.model
+        start = int(model.sensor(scene.SENSOR_EE_POS).adr[0])
+        self._ee_block = self._gather[:, start : start + 7]
+        if not np.shares_memory(self._ee_block[:, 3:7], self.arm.ee_quat):
+            raise AssertionError("EE position and quaternion sensors must be consecutive")
+        self.block_position = self.sensor(SENSOR_BLOCK_POS)
+        self.block_start = np.zeros((self.num_envs, 3))
+        self.goal_position = np.zeros((self.num_envs, 3))
+        points, normals = block.block_planes()
+        self.plane_points[:] = points
+        self.plane_normals[:] = normals
+        self.plane_mask[:] = 1.0
+
+    def set_task(self, env_ids: Sequence[int] | np.ndarray, block_pos: np.ndarray, goal_pos: np.ndarray) -> None:
+        """Put the block of ``env_ids`` at rest at ``block_pos [k, 3]`` and the goal at ``goal_pos [k, 3]``
+        (world, m; e.g. a hand-made scene), then recompute those envs' state and outputs.  Obstacles stay."""
+        ids = np.asarray(env_ids, dtype=int).reshape(-1)
+        block_pos = np.asarray(block_pos, dtype=np.float64).reshape(len(ids), 3)
+        goal_pos = np.asarray(goal_pos, dtype=np.float64).reshape(len(ids), 3)
+        for row, i in enumerate(ids):
+            self._place_task(int(i), block_pos[row], goal_pos[row])
+        self.refresh(ids)
+
+    def _place_task(self, i: int, start: np.ndarray, goal: np.ndarray) -> None:
+        block.set_block_task(self.model, self.datas[i], start, goal)
+        self.block_start[i] = start
+        self.goal_position[i] = goal
+
+    # ---- randomisation --------------------------------------------------------------------------
+    def _reset_task(self, env_ids: np.ndarray) -> None:
+        for i in env_ids:
+            rng = self.rngs[i]
+            start, goal = block.sample_block_task(rng)
+            self._place_task(int(i), start, goal)
+            if self.eval_obstacles:
+                self.sphere_centers[i] = block.sample_block_obstacles(rng, start, goal, self.n_spheres)
+                self.sphere_mask[i] = 1.0
+            else:
+                self.sphere_mask[i] = 0.0
+
+    # ---- reward and observation -----------------------------------------------------------------
+    def distances(self) -> tuple[np.ndarray, np.ndarray]:
+        """``d_h2c [N]`` (EE site → block centre) and ``d_c2g [N]`` (block centre → goal), m."""
+        h2c = self.block_position - self.arm.ee_position
+        c2g = self.goal_position - self.block_position
+        return np.sqrt(np.einsum("ni,ni->n", h2c, h2c)), np.sqrt(np.einsum("ni,ni->n", c2g, c2g))
+
+    def _task_step(self) -> tuple[np.ndarray, np.ndarray]:
+        d_h2c, d_c2g = self.distances()
+        c = self.reward_config
+        return block.block_reward(d_h2c, d_c2g, c.r_h2c, c.r_c2g, c.scale), block.block_success(d_c2g)
+
+    def _write_observation(self, out: np.ndarray) -> None:
+        out[:, 0:7] = self._ee_block
+        # q and −q are one rotation: keep w ≥ 0 as envs.door.ee_kinematics does
+        out[:, 3:7] *= np.where(out[:, 3:4] < 0, -1.0, 1.0)
+        out[:, 7:10] = self.block_position - self.arm.ee_position
+        out[:, 10:13] = self.goal_position - self.block_position
