@@ -22,22 +22,19 @@ import mujoco
 import numpy as np
 
 from envs.door import (
-    BASE_POS,
     BASE_Z,
     N_OBSTACLE_SLOTS,
     OBSTACLE_CLEARANCE,
     OBSTACLE_RADIUS,
     TABLE_EXTENT,
     TABLE_TOP_Z,
-    add_floor_and_light,
-    add_obstacle_slots,
     add_table,
     ee_kinematics,
     home_arm_distance,
     rejection_sample,
     segment_distance,
+    task_scene_spec,
 )
-from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 
 #: Block half edge (m), mass (kg), friction (sliding, torsional, rolling). With the table's 0.6,
@@ -102,13 +99,7 @@ def build_block_spec(robot: SerialRobot | None = None) -> mujoco.MjSpec:
     (geoms ``obstacle_0/1_geom``). The robot comes first (``qpos[0:7]``); the block's free joint
     follows (``qpos[7:14]``, ``qvel[7:13]``). Time step 2 ms. Compile with ``spec.compile()``.
     """
-    robot = robot or jaco2()
-    spec = robot.spec(BASE_POS)
-    spec.option.timestep = 0.002
-    add_floor_and_light(spec)
-    add_block_task(spec)
-    add_obstacle_slots(spec)
-    return spec
+    return task_scene_spec(robot, add_block_task)
 
 
 def block_planes() -> tuple[np.ndarray, np.ndarray]:

@@ -55,6 +55,7 @@ from functools import lru_cache
 import mujoco
 import numpy as np
 
+from envs import scene
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 
@@ -73,19 +74,16 @@ TABLE_TOP_Z = BASE_Z - 0.05
 TABLE_EXTENT = (0.15, 0.95, -0.60, 0.60)
 #: Table friction (sliding, torsional, rolling); MuJoCo uses the larger of the two geoms' values.
 TABLE_FRICTION = (0.6, 0.005, 0.0001)
-#: Contact bits of the floor and the obstacles (those of ``envs/scene.py``); the robot's capsules are 1/1.
-FLOOR_CONTYPE, OBSTACLE_CONTYPE = 2, 4
-
-#: Obstacle sphere radius, m (paper: "two spherical obstacles with a radius of 5 cm").
-OBSTACLE_RADIUS = 0.05
+#: Obstacle sphere radius, m (paper: "two spherical obstacles with a radius of 5 cm"); ``envs/scene.py``'s.
+OBSTACLE_RADIUS = scene.OBSTACLE_RADIUS
 #: Number of obstacle slots in every scene.
 N_OBSTACLE_SLOTS = 2
 #: Where unused obstacles are parked, m: far below the floor. Mocap geoms are static, and MuJoCo
 #: never tests two static geoms against each other, so a parked sphere makes no contact.
-OBSTACLE_PARK = np.array([0.0, 0.0, -10.0])
-#: Mocap body and geom names of the obstacle slots (as ``envs/scene.py`` names them).
-OBSTACLE_BODIES = tuple(f"obstacle_{k}" for k in range(N_OBSTACLE_SLOTS))
-OBSTACLE_GEOMS = tuple(f"obstacle_{k}_geom" for k in range(N_OBSTACLE_SLOTS))
+OBSTACLE_PARK = np.array(scene.PARKED_POSITION)
+#: Mocap body and geom names of the obstacle slots (``envs/scene.py`` builds them).
+OBSTACLE_BODIES = tuple(scene.obstacle_body_name(k) for k in range(N_OBSTACLE_SLOTS))
+OBSTACLE_GEOMS = tuple(scene.obstacle_geom_name(k) for k in range(N_OBSTACLE_SLOTS))
 
 # ---- door geometry (world frame; see the module docstring) --------------------------------------
 
@@ -120,19 +118,6 @@ def allowed_contact_pairs(
     return [(model.geom(h).id, model.geom(t).id) for h in sorted(hand_geoms) for t in sorted(task_geoms)]
 
 
-def add_floor_and_light(spec: mujoco.MjSpec) -> None:
-    """The floor plane ``z = 0`` (geom ``floor``) and a light, as ``envs/scene.py`` does for the base env."""
-    spec.worldbody.add_geom(
-        name="floor",
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[3.0, 3.0, 0.1],
-        rgba=[0.8, 0.8, 0.8, 1],
-        contype=FLOOR_CONTYPE,
-        conaffinity=1,
-    )
-    spec.worldbody.add_light(name="light", pos=[0.5, 0, 2.5], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
-
-
 def add_table(spec: mujoco.MjSpec) -> None:
     """Add the pedestal under the base and the table (geoms ``pedestal``, ``table``) to ``spec``'s world body."""
     world = spec.worldbody
@@ -150,20 +135,6 @@ def add_table(spec: mujoco.MjSpec) -> None:
         friction=list(TABLE_FRICTION),
         rgba=[0.6, 0.45, 0.3, 1],
     )
-
-
-def add_obstacle_slots(spec: mujoco.MjSpec) -> None:
-    """Add :data:`N_OBSTACLE_SLOTS` mocap bodies with a collidable sphere (radius :data:`OBSTACLE_RADIUS`), parked."""
-    for body_name, geom_name in zip(OBSTACLE_BODIES, OBSTACLE_GEOMS):
-        body = spec.worldbody.add_body(name=body_name, mocap=True, pos=OBSTACLE_PARK.tolist())
-        body.add_geom(
-            name=geom_name,
-            type=mujoco.mjtGeom.mjGEOM_SPHERE,
-            size=[OBSTACLE_RADIUS, 0, 0],
-            contype=OBSTACLE_CONTYPE,
-            conaffinity=1,
-            rgba=[0.9, 0.1, 0.1, 1],
-        )
 
 
 def set_obstacles(model: mujoco.MjModel, data: mujoco.MjData, centres: np.ndarray | None) -> None:
@@ -264,12 +235,16 @@ def build_door_spec(robot: SerialRobot | None = None) -> mujoco.MjSpec:
     (geoms :data:`OBSTACLE_GEOMS`). The robot comes first, so its ``qpos``/``qvel`` are ``[0:7]`` and
     the hinge's is ``[7]``. Time step 2 ms (VICES). Compile with ``spec.compile()``.
     """
-    robot = robot or jaco2()
-    spec = robot.spec(BASE_POS)
-    spec.option.timestep = 0.002
-    add_floor_and_light(spec)
-    add_door_task(spec)
-    add_obstacle_slots(spec)
+    return task_scene_spec(robot, add_door_task)
+
+
+def task_scene_spec(robot: SerialRobot | None, add_task: Callable[[mujoco.MjSpec], None]) -> mujoco.MjSpec:
+    """The arm at :data:`BASE_POS` in ``envs/scene.py``'s scene (floor, lights, sensors, 2 ms), the task's
+    bodies from ``add_task``, and :data:`N_OBSTACLE_SLOTS` parked obstacle slots — the door and block
+    tasks' pure-MuJoCo scenes (the batched envs assemble the same pieces through their hooks)."""
+    spec = scene.robot_scene_spec(robot or jaco2(), BASE_POS)
+    add_task(spec)
+    scene.add_obstacle_slots(spec, N_OBSTACLE_SLOTS, OBSTACLE_RADIUS)
     return spec
 
 
