@@ -1,6 +1,14 @@
 """rmp-torch: a batched, differentiable RMP tree (RMPflow) in torch, and the RMP-VICES controller."""
 
-from rmp_torch import leaves, maps, robots
+from rmp_torch import controllers, leaves, maps, robots
+from rmp_torch.controllers import (
+    VICESCommand,
+    goal_from_command,
+    rmp_vices_torques,
+    scale_vices_action,
+    vices_from_state,
+    vices_torques,
+)
 from rmp_torch.kinematics import LinkFrames, PointKinematics, SerialKinematics, link_orientation, points_on_links
 from rmp_torch.leaves import (
     CollisionDamper,
@@ -55,8 +63,11 @@ __all__ = [
     "SerialKinematics",
     "TaskMap",
     "TaskState",
+    "VICESCommand",
     "build_rmp_vices_tree",
+    "controllers",
     "critical_damping",
+    "goal_from_command",
     "leaves",
     "link_orientation",
     "maps",
@@ -64,5 +75,9 @@ __all__ = [
     "points_on_links",
     "pullback",
     "resolve",
+    "rmp_vices_torques",
     "robots",
+    "scale_vices_action",
+    "vices_from_state",
+    "vices_torques",
 ]
