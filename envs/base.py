@@ -132,7 +132,7 @@ class _Layout:
 
     def torch_views(self, tensor: torch.Tensor) -> list[torch.Tensor]:
         """``[N, *shape]`` views of ``tensor [N, width]``, in key order."""
-        parts = list(torch.split(tensor, self.sizes, dim=1))
+        parts = list(tensor.split_with_sizes(self.sizes, dim=1))  # torch.split's Python wrapper costs ~4 µs more
         n = tensor.shape[0]
         for i in self._reshape:
             parts[i] = parts[i].view(n, *self.shapes[i])
@@ -536,6 +536,14 @@ class JacoBatchedEnv(EnvBase):
         self._post_tick(stepped)
         return self._make_tensordict(with_reward=True)
 
+    def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
+        # EnvBase's version reshapes the reward to the reward spec's shape and fills missing done keys;
+        # _make_tensordict already writes every done key and the reward at their spec shapes, so the
+        # only remaining work is the optional type checks.
+        if self.run_type_checks:
+            return super()._step_proc_data(next_tensordict_out)
+        return next_tensordict_out
+
     # ---- simulation -----------------------------------------------------------------------------
     def _simulate(self, env_ids: np.ndarray | None) -> None:
         """``substeps`` MuJoCo steps per env at constant torque.
@@ -627,12 +635,13 @@ class JacoBatchedEnv(EnvBase):
     # ---- events, reward, outputs ----------------------------------------------------------------
     def _detect_divergence(self) -> np.ndarray | None:
         """``[N]`` bool of diverged envs, or ``None`` when there are none (the common case: four whole-array reductions)."""
-        g = self._gather
-        state, warnings, qd = g[:, : self._warn_col], g[:, self._warn_col :], self.arm.qd
-        # one sum is non-finite iff some entry is NaN/inf (or the state is astronomically large: diverged too)
+        g, qd = self._gather, self.arm.qd
+        # one sum over the whole (contiguous) gather is non-finite iff some state entry is NaN/inf (or the
+        # state is astronomically large: diverged too); the warning counters in it are small finite counts
         limit = self.max_joint_speed
-        if math.isfinite(state.sum()) and not warnings.any() and qd.max() <= limit and qd.min() >= -limit:
+        if math.isfinite(g.sum()) and not g[:, self._warn_col :].any() and qd.max() <= limit and qd.min() >= -limit:
             return None
+        state = g[:, : self._warn_col]
         diverged = ~np.isfinite(state).all(axis=1) | (g[:, self._divergence_cols] > 0).any(axis=1) | ~(np.abs(qd) <= limit).all(axis=1)
         return diverged if diverged.any() else None  # e.g. only a harmless warning (inertia) was raised
 
@@ -742,18 +751,21 @@ class JacoBatchedEnv(EnvBase):
         values = self._float_layout.torch_views(torch.from_numpy(self._out.astype(self._np_dtype)))
         values += self._bool_layout.torch_views(torch.from_numpy(self._bools.copy()))
         values += self._int_layout.torch_views(torch.from_numpy(self._ints.copy()))
-        source: dict = {"robot": {}, "obstacles": {}, "safety": {}}
+        robot: dict = {}
+        obstacles: dict = {}
+        safety: dict = {}
+        source: dict = {"robot": None, "obstacles": None, "safety": None}  # the key order of the previous versions
+        groups = {None: source, "robot": robot, "obstacles": obstacles, "safety": safety}
         for group, leaf, value in zip(self._groups, self._leaves, values):
-            if group is None:
-                source[leaf] = value
-            else:
-                source[group][leaf] = value
+            groups[group][leaf] = value
         if not with_reward:
             del source["reward"]
         # _new_unsafe skips re-validating shapes we built ourselves (as torchrl's brax and
-        # mujoco_playground wrappers do): ~4 µs instead of ~17 µs per step
+        # mujoco_playground wrappers do); nested=False: the values are already tensors / tensordicts
         batch = self.batch_size
-        for group in ("robot", "obstacles", "safety"):
-            source[group] = TensorDict._new_unsafe(source[group], batch_size=batch)
-        out = TensorDict._new_unsafe(source, batch_size=batch)
+        new = TensorDict._new_unsafe
+        source["robot"] = new(robot, batch_size=batch, nested=False)
+        source["obstacles"] = new(obstacles, batch_size=batch, nested=False)
+        source["safety"] = new(safety, batch_size=batch, nested=False)
+        out = new(source, batch_size=batch, nested=False)
         return out if self.device == torch.device("cpu") else out.to(self.device)
