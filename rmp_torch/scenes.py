@@ -12,6 +12,7 @@ from torch import Tensor
 
 from rmp_torch.kinematics import SerialKinematics, points_on_links
 from rmp_torch.robots.serial_robot import SerialRobot
+from rmp_torch.vec import axis_angle_to_matrix
 
 #: VICES stiffness range, 1/s² (Martín-Martín et al. 2019; shared/FACTS.md).
 STIFFNESS_RANGE = (10.0, 300.0)
@@ -102,18 +103,3 @@ def random_context(
     context["plane_normals"] = normals.expand(batch, n_planes, 3).clone()
     context["plane_mask"] = torch.ones(batch, n_planes, dtype=torch.float64)
     return q.to(dtype), qd.to(dtype), {k: v.to(dtype) for k, v in context.items()}
-
-
-def axis_angle_to_matrix(rotvec: Tensor) -> Tensor:
-    """Rodrigues: ``[..., 3]`` axis-angle (rad) → ``[..., 3, 3]`` rotation matrix (smooth at 0)."""
-    theta2 = (rotvec * rotvec).sum(-1, keepdim=True)[..., None]
-    theta = torch.sqrt(theta2 + 1e-30)
-    x, y, z = rotvec.unbind(-1)
-    zero = torch.zeros_like(x)
-    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(*rotvec.shape[:-1], 3, 3)
-    small = theta < 1e-4
-    # Taylor series below 1e-4 rad keeps the coefficients finite and accurate
-    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
-    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / torch.where(small, torch.ones_like(theta2), theta2))
-    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device)
-    return eye + a * k + b * (k @ k)
