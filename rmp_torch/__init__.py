@@ -35,11 +35,17 @@ from rmp_torch.maps import (
 from rmp_torch.resolve import resolve
 from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.state import TaskState
+from rmp_torch.transforms import AgentRateTransform, ControllerTransform, RMPVICESTransform, VICESTransform, controlled_env
 from rmp_torch.tree import Node, RMPResult, RMPTree, pullback
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "AgentRateTransform",
+    "ControllerTransform",
+    "RMPVICESTransform",
+    "VICESTransform",
+    "controlled_env",
     "CollisionDamper",
     "DifferentiableMap",
     "DistanceToPlanes",

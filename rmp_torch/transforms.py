@@ -1,0 +1,432 @@
+"""TorchRL transforms: the agent's VICES command → joint torques, and the agent-rate hold loop.
+
+* :class:`VICESTransform` / :class:`RMPVICESTransform` — the inverse path turns the agent's 12-D
+  action in ``[−1, 1]`` (MATH.md §6: Δp, Δr, position and orientation stiffness) into joint torques
+  ``"action" [*B, 7]`` for a torque env (:class:`envs.base.JacoBatchedEnv`), reading the controller's
+  state from the tensordict (``("robot", …)`` and ``("obstacles", …)`` keys), so the same transform
+  works in-process, around a ``ParallelEnv`` and inside its workers.
+* :class:`AgentRateTransform` — one agent step = ``ticks`` control ticks: the goal pose and gains
+  set by the agent's action are **held**, and the controller is re-evaluated on the *current* state
+  at every tick; rewards are summed and safety events aggregated over the ticks; an env that ends
+  during the ticks stops there.
+
+Usage (the paper's setting: 20 Hz agent, controller at the env's control rate)::
+
+    env = TransformedEnv(TrajFollowEnv(num_envs=8), Compose(RMPVICESTransform(), AgentRateTransform(25)))
+
+Order matters: in a ``Compose`` inverses run last → first, so the controller goes first (nearest
+the env) and the agent-rate transform after it (shared/FACTS.md).  TorchRL's ``FrameSkipTransform``
+re-sends the first tick's input tensordict on every repeat, so a controller would see a stale state
+(and recompute the goal from it): that is why the hold loop is written here.
+
+How the hold works: on the first tick the controller computes the goal from the action and the EE
+pose and writes it under ``("controller", …)`` in the tensordict it passes to the env;
+:class:`AgentRateTransform` copies those keys into each later tick's input, and a controller that
+finds ``("controller", "goal_position")`` in its input uses the held goal instead of the action.
+The collected (outer) tensordicts never contain these keys: only ``("controller",
+"clipped_fraction")`` (share of joint torques clipped to the actuator limits, ``[*B, 1]``, averaged
+over the agent step's ticks) is written to the env's output.
+
+Inside a replay buffer (a ``Compose`` that no env owns) the controller transforms are the identity
+in both directions: a buffer calls ``inv`` on ``extend`` (shared/FACTS.md) and must store the
+agent's actions, not torques.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase, Transform
+from torchrl.envs.batched_envs import BatchedEnvBase
+from torchrl.envs.transforms import Compose
+
+from rmp_torch.checks import check_tensor
+from rmp_torch.controllers import (
+    NULL_STIFFNESS,
+    POSITION_SCALE,
+    ROTATION_SCALE,
+    SINGULAR_CUTOFF,
+    clip_torques,
+    ee_kinematics,
+    goal_from_command,
+    scale_vices_action,
+    vices_torques,
+)
+from rmp_torch.kinematics import SerialKinematics
+from rmp_torch.rmp_vices import build_rmp_vices_tree
+from rmp_torch.robots import jaco2
+from rmp_torch.robots.serial_robot import SerialRobot
+from rmp_torch.scenes import STIFFNESS_RANGE
+from rmp_torch.tree import RMPTree
+
+#: The held command, written by a controller on the first tick of an agent step.
+GOAL_KEYS = (
+    ("controller", "goal_position"),
+    ("controller", "goal_rotation"),
+    ("controller", "stiffness_position"),
+    ("controller", "stiffness_rotation"),
+)
+CLIPPED_KEY = ("controller", "clipped_fraction")
+#: Size of the agent's VICES action (MATH.md §6).
+VICES_ACTION_SIZE = 12
+
+_ROBOT_KEYS = ("q", "qd", "mass_matrix", "bias", "ee_position", "ee_rotation", "base_position", "base_rotation")
+_OBSTACLE_KEYS = ("sphere_centers", "sphere_radii", "sphere_mask", "plane_points", "plane_normals", "plane_mask")
+
+
+def _get(tensordict: TensorDictBase, key: tuple[str, ...] | str, user: str) -> Tensor:
+    value = tensordict.get(key, None)
+    if value is None:
+        raise KeyError(f"{user} needs the key {key!r} in the tensordict; it has {sorted(map(str, tensordict.keys(True, True)))}")
+    return value
+
+
+class ControllerTransform(Transform):
+    """Base of the VICES-command controllers: agent action ``[*B, 12]`` → torques ``[*B, n]``.
+
+    Subclasses implement :meth:`torques` (state and held command → unclipped torques).
+
+    Args:
+        robot: the robot (default :func:`rmp_torch.robots.jaco2`); its MJCF gives the torque limits.
+        action_key: the action entry (agent side and env side).
+        robot_key, obstacles_key: sub-tensordicts holding the controller's state.
+        compute_dtype: dtype of the controller's arithmetic (``None``: the state's dtype); torques are
+            cast back to the state's dtype.
+        position_scale, rotation_scale, stiffness_range: the action scaling (MATH.md §6).
+    """
+
+    invertible = True
+
+    def __init__(
+        self,
+        robot: SerialRobot | None = None,
+        *,
+        action_key: str = "action",
+        robot_key: str = "robot",
+        obstacles_key: str = "obstacles",
+        compute_dtype: torch.dtype | None = None,
+        position_scale: float = POSITION_SCALE,
+        rotation_scale: float = ROTATION_SCALE,
+        stiffness_range: tuple[float, float] = STIFFNESS_RANGE,
+    ) -> None:
+        super().__init__(in_keys=[], out_keys=[], in_keys_inv=[action_key], out_keys_inv=[action_key])
+        self.robot = robot if robot is not None else jaco2()
+        self.action_key = action_key
+        self.robot_key, self.obstacles_key = robot_key, obstacles_key
+        self.compute_dtype = compute_dtype
+        self.position_scale, self.rotation_scale = position_scale, rotation_scale
+        self.stiffness_range = stiffness_range
+        self._warned_buffer = False
+
+    # ---- the controller ------------------------------------------------------------------------
+    def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
+        """Unclipped torques ``[*B, n]`` from ``state`` (the ``("robot", …)`` / ``("obstacles", …)``
+        entries, compute dtype) and the held ``command`` (``goal_position``, ``goal_rotation``,
+        ``stiffness_position``, ``stiffness_rotation``)."""
+        raise NotImplementedError
+
+    def needs_obstacles(self) -> bool:
+        """Whether :meth:`torques` reads the ``("obstacles", …)`` entries."""
+        return False
+
+    # ---- TorchRL plumbing ----------------------------------------------------------------------
+    def _in_replay_buffer(self) -> bool:
+        """True when the transform sits in a ``Compose`` that no env owns (a replay buffer's chain)."""
+        container = self.__dict__.get("_container")
+        container = container() if container is not None else None
+        while isinstance(container, Compose):
+            ref = container.__dict__.get("_container")
+            outer = ref() if ref is not None else None
+            if outer is None:
+                return True
+            container = outer
+        return False
+
+    def _read_state(self, tensordict: TensorDictBase) -> dict[str, Tensor]:
+        name = type(self).__name__
+        robot = _get(tensordict, self.robot_key, name)
+        state = {k: _get(robot, k, f"{name} ('{self.robot_key}' entry)") for k in _ROBOT_KEYS}
+        if self.needs_obstacles():
+            obstacles = _get(tensordict, self.obstacles_key, name)
+            state.update({k: _get(obstacles, k, f"{name} ('{self.obstacles_key}' entry)") for k in _OBSTACLE_KEYS})
+        dtype = self.compute_dtype or state["q"].dtype
+        return {k: v.to(dtype) for k, v in state.items()}
+
+    def command_from_action(self, action: Tensor, state: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The held command of one agent step: goal pose from the current EE pose and ``action [*B, 12]``."""
+        cmd = scale_vices_action(action.to(state["q"].dtype), self.position_scale, self.rotation_scale, self.stiffness_range)
+        goal_position, goal_rotation = goal_from_command(state["ee_position"], state["ee_rotation"], cmd)
+        return {
+            "goal_position": goal_position,
+            "goal_rotation": goal_rotation,
+            "stiffness_position": cmd.stiffness_position,
+            "stiffness_rotation": cmd.stiffness_rotation,
+        }
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._in_replay_buffer():
+            if not self._warned_buffer:
+                warnings.warn(f"{type(self).__name__} in a replay buffer is the identity (the buffer stores agent actions)", stacklevel=2)
+                self._warned_buffer = True
+            return tensordict
+        state = self._read_state(tensordict)
+        out_dtype = tensordict.get((self.robot_key, "q")).dtype
+        if tensordict.get(GOAL_KEYS[0], None) is not None:  # a later tick of a held agent step
+            command = {key[-1]: tensordict.get(key).to(state["q"].dtype) for key in GOAL_KEYS}
+        else:
+            action = _get(tensordict, self.action_key, type(self).__name__)
+            check_tensor(f"'{self.action_key}' (VICES action)", action, (VICES_ACTION_SIZE,))
+            command = self.command_from_action(action, state)
+            for key in GOAL_KEYS:
+                tensordict.set(key, command[key[-1]])
+        torque = self.torques(state, command)
+        limits = torch.as_tensor(self.robot.torque_limits, dtype=torque.dtype, device=torque.device)
+        clipped, fraction = clip_torques(torque, limits)
+        tensordict.set(self.action_key, clipped.to(out_dtype))
+        tensordict.set(CLIPPED_KEY, fraction[..., None].to(out_dtype))
+        return tensordict
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        fraction = tensordict.get(CLIPPED_KEY, None)
+        if fraction is not None:
+            next_tensordict.set(CLIPPED_KEY, fraction)
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        q = tensordict_reset.get((self.robot_key, "q"))
+        tensordict_reset.set(CLIPPED_KEY, torch.zeros(*q.shape[:-1], 1, dtype=q.dtype, device=q.device))
+        return tensordict_reset
+
+    def transform_action_spec(self, action_spec: Composite) -> Composite:
+        torque_spec = action_spec[self.action_key]
+        action_spec[self.action_key] = Bounded(
+            low=-1.0,
+            high=1.0,
+            shape=(*torque_spec.shape[:-1], VICES_ACTION_SIZE),
+            dtype=torque_spec.dtype,
+            device=torque_spec.device,
+        )
+        return action_spec
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        q_spec = observation_spec[(self.robot_key, "q")]
+        batch = q_spec.shape[:-1]
+        if "controller" not in observation_spec.keys():
+            observation_spec["controller"] = Composite(shape=batch, device=q_spec.device)
+        observation_spec[CLIPPED_KEY] = Unbounded(shape=(*batch, 1), dtype=q_spec.dtype, device=q_spec.device)
+        return observation_spec
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict
+
+
+class VICESTransform(ControllerTransform):
+    """VICES (MATH.md §5): operational-space impedance control with a null-space posture term.
+
+    ``τ = J_pᵀ Λ_pos F + J_ωᵀ Λ_ori Mr + τ_null + b`` (:func:`rmp_torch.controllers.vices_torques`),
+    EE kinematics from pytorch-kinematics, ``M`` and ``b`` from the env.  ``posture`` (default the
+    robot's home) is the null-space target; the other keywords go to :class:`ControllerTransform`.
+    """
+
+    def __init__(
+        self,
+        robot: SerialRobot | None = None,
+        *,
+        posture: Sequence[float] | Tensor | None = None,
+        null_stiffness: float = NULL_STIFFNESS,
+        cutoff: float = SINGULAR_CUTOFF,
+        uncouple_pos_ori: bool = True,
+        **kwargs: object,
+    ) -> None:
+        super().__init__(robot, **kwargs)
+        self.posture = torch.as_tensor(self.robot.home if posture is None else posture, dtype=torch.float64)
+        self.null_stiffness, self.cutoff, self.uncouple_pos_ori = null_stiffness, cutoff, uncouple_pos_ori
+        self._kin = SerialKinematics(self.robot)
+
+    def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
+        q, qd = state["q"], state["qd"]
+        ee = ee_kinematics(self.robot, q, qd, state["base_position"], state["base_rotation"], self._kin)
+        torque, _ = vices_torques(
+            q,
+            qd,
+            state["mass_matrix"],
+            state["bias"],
+            ee["jac_pos"],
+            ee["jac_rot"],
+            ee["ee_position"],
+            ee["ee_rotation"],
+            ee["ee_velocity"],
+            ee["ee_angular_velocity"],
+            command["goal_position"],
+            command["goal_rotation"],
+            command["stiffness_position"],
+            command["stiffness_rotation"],
+            self.posture.to(q),
+            None,
+            null_stiffness=self.null_stiffness,
+            cutoff=self.cutoff,
+            uncouple_pos_ori=self.uncouple_pos_ori,
+        )
+        return torque
+
+
+#: Leaf settings of the default RMP-VICES tree (see BENCHMARKS.md, "joint-limit leaf tuning").
+DEFAULT_TREE_OPTIONS: dict = {}
+
+
+class RMPVICESTransform(ControllerTransform):
+    """RMP-VICES (paper §III): the RMP tree's ``q̈`` as torques ``τ = M q̈ + b``.
+
+    Args:
+        robot: see :class:`ControllerTransform`.
+        tree: an RMP tree with the context keys of :func:`rmp_torch.build_rmp_vices_tree`
+            (default: that tree with :data:`DEFAULT_TREE_OPTIONS`).
+        tree_options: keyword arguments for :func:`build_rmp_vices_tree` when ``tree`` is ``None``.
+        kwargs: :class:`ControllerTransform` options.
+    """
+
+    def __init__(
+        self,
+        robot: SerialRobot | None = None,
+        *,
+        tree: RMPTree | None = None,
+        tree_options: dict | None = None,
+        **kwargs: object,
+    ) -> None:
+        super().__init__(robot, **kwargs)
+        if tree is None:
+            tree = build_rmp_vices_tree(self.robot, **{**DEFAULT_TREE_OPTIONS, **(tree_options or {})})
+        self.tree = tree
+
+    def needs_obstacles(self) -> bool:
+        return True
+
+    def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
+        context = {**command}
+        for key in _OBSTACLE_KEYS:
+            context[key] = state[key]
+        context["base_position"], context["base_rotation"] = state["base_position"], state["base_rotation"]
+        qdd = self.tree(state["q"], state["qd"], context).qdd
+        return (state["mass_matrix"] @ qdd[..., None])[..., 0] + state["bias"]
+
+
+class AgentRateTransform(Transform):
+    """Hold the agent's command over ``ticks`` control ticks, re-evaluating the controller every tick.
+
+    Placed after a :class:`ControllerTransform` in a ``Compose``.  On each agent step the first tick
+    is the env step TorchRL already runs; this transform runs ``ticks − 1`` more through its parent
+    env (base env + the transforms before it) with the *current* state and the held command.  Over
+    the ticks of an agent step:
+
+    * the reward is summed;
+    * ``done`` / ``terminated`` / ``truncated`` and the ``("safety", …)`` event flags (``collision``,
+      ``joint_limit``, ``diverged``) are OR-ed, ``collision_force`` is the maximum, running counters
+      are those after the last tick; ``("controller", "clipped_fraction")`` is averaged;
+    * an env that is done stops: it is not stepped again (partial steps, ``"_step"``) and its outputs
+      are those of the tick that ended it.  Inside a ``ParallelEnv`` of batched envs, partial steps
+      must select whole workers, so a worker keeps stepping while any of its envs runs and the ended
+      envs' outputs are frozen instead.
+
+    Args:
+        ticks: control ticks per agent step (25 ⇒ 20 Hz agent at the 2 ms control period).
+    """
+
+    #: flags OR-ed and force entries max-ed over an agent step's ticks
+    ANY_KEYS = (("safety", "collision"), ("safety", "joint_limit"), ("safety", "diverged"))
+    MAX_KEYS = (("safety", "collision_force"),)
+
+    def __init__(self, ticks: int = 25) -> None:
+        if int(ticks) < 1:
+            raise ValueError(f"'ticks' must be >= 1, got {ticks}")
+        super().__init__(in_keys=[], out_keys=[])
+        self.ticks = int(ticks)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        raise RuntimeError("AgentRateTransform only works inside a TransformedEnv (it steps its parent env)")
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if self.ticks == 1:
+            return next_tensordict
+        parent = self.parent
+        if parent is None:
+            raise RuntimeError("AgentRateTransform needs a parent env: use it inside a TransformedEnv")
+        reward_keys, done_keys = parent.reward_keys, parent.done_keys
+        held = tensordict.select(*parent.action_keys, *GOAL_KEYS, strict=False)
+        result = next_tensordict
+        done = result.get("done").reshape(result.batch_size).clone()
+        rewards = {key: result.get(key).clone() for key in reward_keys}
+        dones = {key: result.get(key).clone() for key in done_keys}
+        anys = {key: result.get(key).clone() for key in self.ANY_KEYS if key in result.keys(True, True)}
+        maxes = {key: result.get(key).clone() for key in self.MAX_KEYS if key in result.keys(True, True)}
+        clipped = result.get(CLIPPED_KEY, None)
+        clipped_sum = None if clipped is None else clipped.clone()
+        ticks_run = torch.ones(result.batch_size, dtype=torch.long, device=done.device)
+        whole_workers = isinstance(parent.base_env, BatchedEnvBase) and len(result.batch_size) > 1
+        for _ in range(self.ticks - 1):
+            active = ~done
+            if not bool(active.any()):
+                break
+            tick_in = result.exclude(*reward_keys, *done_keys, CLIPPED_KEY).update(held)
+            step_mask = active
+            if whole_workers:  # a batched env's partial step selects whole workers
+                workers = active.reshape(active.shape[0], -1).any(-1)
+                step_mask = workers.reshape(-1, *([1] * (active.dim() - 1))).expand_as(active)
+            if not bool(step_mask.all()):
+                tick_in.set("_step", step_mask)
+            new = parent._step(tick_in)
+            if not bool(active.all()):  # keep the outputs of envs that already ended
+                frozen = result.clone()
+                frozen[active] = new[active]
+                new = frozen
+            ticks_run += active.long()
+            mask = active.reshape(*active.shape, 1)
+            for key in reward_keys:
+                rewards[key] = rewards[key] + torch.where(mask, new.get(key), torch.zeros_like(rewards[key]))
+            for key in done_keys:
+                dones[key] = dones[key] | (mask & new.get(key))
+            for key in anys:
+                anys[key] = anys[key] | (mask & new.get(key))
+            for key in maxes:
+                maxes[key] = torch.where(mask, torch.maximum(maxes[key], new.get(key)), maxes[key])
+            if clipped_sum is not None:
+                clipped_sum = clipped_sum + torch.where(mask, new.get(CLIPPED_KEY), torch.zeros_like(clipped_sum))
+            done = done | (active & new.get("done").reshape(active.shape))
+            result = new
+        for group in (rewards, dones, anys, maxes):
+            for key, value in group.items():
+                result.set(key, value)
+        if clipped_sum is not None:
+            result.set(CLIPPED_KEY, clipped_sum / ticks_run.reshape(*ticks_run.shape, 1).to(clipped_sum.dtype))
+        return result
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(ticks={self.ticks})"
+
+
+def controlled_env(
+    base_env: EnvBase,
+    controller: str | ControllerTransform = "rmp_vices",
+    ticks: int | None = None,
+    **controller_kwargs: object,
+):
+    """``TransformedEnv(base_env, Compose(controller, AgentRateTransform(ticks)))``.
+
+    ``controller``: ``"vices"``, ``"rmp_vices"`` or a :class:`ControllerTransform`; ``ticks`` defaults to
+    the env's ``ticks_per_agent_step`` (else 25).  Keyword arguments build the named controller.
+    """
+    from torchrl.envs import TransformedEnv
+
+    if isinstance(controller, str):
+        kinds = {"vices": VICESTransform, "rmp_vices": RMPVICESTransform}
+        if controller not in kinds:
+            raise ValueError(f"'controller' must be one of {sorted(kinds)} or a ControllerTransform, got {controller!r}")
+        robot = getattr(base_env, "robot", None)
+        controller = kinds[controller](robot, **controller_kwargs)
+    if ticks is None:
+        ticks = int(getattr(base_env, "ticks_per_agent_step", 25))
+    return TransformedEnv(base_env, Compose(controller, AgentRateTransform(ticks)))
