@@ -192,6 +192,8 @@ class JointLimit(Leaf):
     Args:
         lower, upper: ``[n]`` limits (rad); ±inf or ``limited=False`` for continuous joints.
         limited: ``[n]`` bool.
+        margin: the leaf acts on the soft range ``[l + margin, u − margin]`` (rad), so that its metric
+            peaks before a joint reaches an env's joint-limit event margin.
     """
 
     def __init__(
@@ -205,13 +207,14 @@ class JointLimit(Leaf):
         nu_d: float = 1e-5,
         b_min: float = 1e-3,
         curvature: bool = False,
+        margin: float = 0.0,
     ) -> None:
         super().__init__()
         limited = torch.as_tensor(limited, dtype=torch.bool)
-        lower = torch.where(limited, torch.as_tensor(lower, dtype=torch.float64), torch.zeros(()).double())
-        upper = torch.where(limited, torch.as_tensor(upper, dtype=torch.float64), torch.ones(()).double())
+        lower = torch.where(limited, torch.as_tensor(lower, dtype=torch.float64) + margin, torch.zeros(()).double())
+        upper = torch.where(limited, torch.as_tensor(upper, dtype=torch.float64) - margin, torch.ones(()).double())
         if bool((upper <= lower).any()):
-            raise ValueError("JointLimit: every limited joint needs 'upper' > 'lower'")
+            raise ValueError("JointLimit: every limited joint needs 'upper' - 'lower' > 2 'margin'")
         self.register_buffer("lower", lower, persistent=False)
         self.register_buffer("upper", upper, persistent=False)
         self.register_buffer("limited", limited, persistent=False)

@@ -72,6 +72,8 @@ GOAL_KEYS = (
     ("controller", "stiffness_rotation"),
 )
 CLIPPED_KEY = ("controller", "clipped_fraction")
+#: A caller's partial-step mask, kept by :class:`AgentRateTransform` for its later ticks.
+_CALLER_STEP_KEY = "_agent_rate_step"
 #: Size of the agent's VICES action (MATH.md §6).
 VICES_ACTION_SIZE = 12
 
@@ -275,8 +277,12 @@ class VICESTransform(ControllerTransform):
         return torque
 
 
-#: Leaf settings of the default RMP-VICES tree (see BENCHMARKS.md, "joint-limit leaf tuning").
-DEFAULT_TREE_OPTIONS: dict = {}
+#: Leaf settings of the default RMP-VICES tree, tuned with ``benchmarks/safety.py`` (BENCHMARKS.md,
+#: "joint-limit leaf tuning").  The published joint-limit defaults (λ 0.01, ν ≈ 0) barely act before
+#: the env's 0.1 rad event margin (14 of 16 joint-limit scenes still had an event); acting on the soft
+#: range ``[l + 0.15, u − 0.15]`` with λ = 0.1 and joint damping ν_d = 5 /s near the limits removed
+#: them without a posture pull (ν_p stays ~0, so free-space tracking is unbiased).
+DEFAULT_TREE_OPTIONS: dict = {"joint_limit": {"margin": 0.15, "lam": 0.1, "nu_d": 5.0}}
 
 
 class RMPVICESTransform(ControllerTransform):
@@ -328,7 +334,8 @@ class AgentRateTransform(Transform):
       ``joint_limit``, ``diverged``) are OR-ed, ``collision_force`` is the maximum, running counters
       are those after the last tick; ``("controller", "clipped_fraction")`` is averaged;
     * an env that is done stops: it is not stepped again (partial steps, ``"_step"``) and its outputs
-      are those of the tick that ended it.  Inside a ``ParallelEnv`` of batched envs, partial steps
+      are those of the tick that ended it; an env the caller excluded with ``"_step"`` is not stepped
+      on any tick.  Inside a ``ParallelEnv`` of batched envs, partial steps
       must select whole workers, so a worker keeps stepping while any of its envs runs and the ended
       envs' outputs are frozen instead.
 
@@ -349,6 +356,14 @@ class AgentRateTransform(Transform):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         raise RuntimeError("AgentRateTransform only works inside a TransformedEnv (it steps its parent env)")
 
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # TransformedEnv pops a caller's partial-step mask "_step" before the transforms' _step run;
+        # keep a copy so that envs the caller did not step are not stepped on the later ticks either.
+        mask = tensordict.get("_step", None)
+        if mask is not None:
+            tensordict.set(_CALLER_STEP_KEY, mask)
+        return tensordict
+
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         if self.ticks == 1:
             return next_tensordict
@@ -359,6 +374,9 @@ class AgentRateTransform(Transform):
         held = tensordict.select(*parent.action_keys, *GOAL_KEYS, strict=False)
         result = next_tensordict
         done = result.get("done").reshape(result.batch_size).clone()
+        caller_mask = tensordict.get(_CALLER_STEP_KEY, None)
+        if caller_mask is not None:  # envs the caller did not step count as done for this agent step
+            done = done | ~caller_mask.reshape(done.shape).to(torch.bool)
         rewards = {key: result.get(key).clone() for key in reward_keys}
         dones = {key: result.get(key).clone() for key in done_keys}
         anys = {key: result.get(key).clone() for key in self.ANY_KEYS if key in result.keys(True, True)}

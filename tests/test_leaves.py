@@ -431,3 +431,22 @@ def test_joint_damping_closed_form() -> None:
     np.testing.assert_allclose(out.accel.numpy(), 3.0 * (q0[:, None] - q) - 0.7 * qd, rtol=1e-14, atol=1e-15)
     out = JointDamping(damping=0.0, stiffness=2.0, posture=torch.tensor(q0[0]))(state, {})
     np.testing.assert_allclose(out.accel.numpy(), 2.0 * (q0[0] - q), rtol=1e-14, atol=1e-15)
+
+
+def test_joint_limit_margin_is_a_shifted_range() -> None:
+    """``margin`` acts on ``[l + m, u − m]``: same outputs as the leaf built on the shifted limits."""
+    from rmp_torch.state import TaskState
+
+    lower = torch.tensor([0.5, -math.inf, 1.0], dtype=torch.float64)
+    upper = torch.tensor([5.5, math.inf, 5.0], dtype=torch.float64)
+    limited = torch.tensor([True, False, True])
+    gen = torch.Generator().manual_seed(3)
+    q = 0.4 + 5.2 * torch.rand(16, 1, 3, generator=gen, dtype=torch.float64)
+    qd = torch.randn(16, 1, 3, generator=gen, dtype=torch.float64)
+    state = TaskState.root(q[:, 0], qd[:, 0])
+    shifted = JointLimit(lower + 0.15, upper - 0.15, limited, lam=0.1, nu_d=5.0, curvature=True)(state, {})
+    margin = JointLimit(lower, upper, limited, lam=0.1, nu_d=5.0, curvature=True, margin=0.15)(state, {})
+    for a, b in zip(shifted, margin):
+        torch.testing.assert_close(a, b)
+    with pytest.raises(ValueError, match="margin"):
+        JointLimit(lower, upper, limited, margin=2.5)

@@ -284,6 +284,17 @@ def test_agent_step_stops_at_done() -> None:
     assert list(env.base_env.ticks) == [7, 7], "the env must stop at the tick that ended the episode"
 
 
+def test_caller_partial_step_is_respected_on_every_tick() -> None:
+    env = controlled_env(make_base(3, seed=2), "rmp_vices", ticks=4)
+    td = env.reset()
+    q0 = td["robot", "q"].clone()
+    td.set("action", torch.zeros(3, 12, dtype=torch.float64)).set("_step", torch.tensor([True, False, True]))
+    out = env.step(td)
+    assert list(env.base_env.ticks) == [4, 0, 4]
+    torch.testing.assert_close(out["next", "robot", "q"][1], q0[1])
+    assert out["next", "reward"][1].item() == 0.0
+
+
 def test_collision_during_an_agent_step_is_an_event_of_that_step() -> None:
     """A sphere just ahead of the hand: the commanded move hits it mid-step; the step reports the
     collision, terminates, and the env stopped at the colliding tick."""
