@@ -1,7 +1,7 @@
 """Scripted safety demonstration: VICES vs RMP-VICES on the same scenes, no learning.
 
 A scripted command stream drives both controller transforms (``rmp_torch.transforms``, agent rate
-20 Hz, controller every 2 ms tick): each agent step commands a straight-line ``Δp`` toward the current
+20 Hz, controller every control tick, ``--period`` ms): each agent step commands a straight-line ``Δp`` toward the current
 target (clipped to the action's ±5 cm) at a fixed stiffness, ``Δr`` toward the target orientation
 where the set has one, else 0.  Scene sets (``--scenes`` seeded scenes each, identical for both
 controllers):
@@ -82,8 +82,10 @@ class SceneSet:
         return self.min_distance < REACH_RADIUS
 
 
-def make_set(name: str, scenes: int, seed: int, max_ticks: int) -> SceneSet:
-    common = {"num_envs": scenes, "seed": seed, "max_ticks": max_ticks}
+def make_set(name: str, scenes: int, seed: int, steps: int, period_ms: int = 2) -> SceneSet:
+    """Scene set ``name`` for ``steps`` agent steps at a control period of ``period_ms`` (2 ms MuJoCo steps)."""
+    ticks = round(50 / period_ms)
+    common = {"num_envs": scenes, "seed": seed, "max_ticks": steps * ticks + 1, "substeps": period_ms // 2, "ticks_per_agent_step": ticks}
     if name == "traj":
         env = TrajFollowEnv(eval_obstacles=True, **common)
         rows = np.arange(scenes)
@@ -273,6 +275,7 @@ def main() -> None:
     parser.add_argument("--stiffness", type=float, default=0.0, help="stiffness action in [-1, 1] (0 -> 155 1/s^2)")
     parser.add_argument("--sets", default=",".join(SETS))
     parser.add_argument("--seed", type=int, default=2026)
+    parser.add_argument("--period", type=int, default=2, choices=(2, 4, 10), help="control period, ms")
     parser.add_argument("--png", default="docs/safety_paths.png", help="EE-path picture ('' to skip)")
     args = parser.parse_args()
     if args.quick:
@@ -285,7 +288,7 @@ def main() -> None:
     for k, name in enumerate(sets):
         results[name] = {}
         for controller in CONTROLLERS:
-            scene_set = make_set(name, args.scenes, args.seed + 101 * k, max_ticks=args.steps * 25 + 1)
+            scene_set = make_set(name, args.scenes, args.seed + 101 * k, args.steps, args.period)
             record = 0 if (name == "reach_through" and args.png) else None
             res = run_set(scene_set, controller, args.steps, args.stiffness, record_path=record)
             if record is not None:
@@ -316,6 +319,7 @@ def main() -> None:
         "vices_reached": total("vices", "reached"),
         "rmp_vices_reached": total("rmp_vices", "reached"),
         "scenes_per_set": args.scenes,
+        "control_period_ms": args.period,
         "steps": args.steps,
         "per_set": {name: {c: {k: v for k, v in r.items() if k != "seconds"} for c, r in results[name].items()} for name in sets},
         "machine": platform.processor() or platform.machine(),

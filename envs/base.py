@@ -1,6 +1,7 @@
 """A batch of N Jaco-2 MuJoCo simulations as one TorchRL ``EnvBase`` (``batch_size=[N]``).
 
-One env step is one **control tick**: ``substeps`` MuJoCo steps (dt 2 ms) at a constant joint torque.
+One env step is one **control tick**: ``substeps`` MuJoCo steps (dt 2 ms) at a constant joint torque
+(default 5: a 10 ms control period, :data:`DEFAULT_SUBSTEPS`).
 The action is ``"action" [N, 7]`` joint torques (N·m), clipped to the actuator limits of the MJCF.
 
 Observation keys (float32 by default, all world frame, metres / radians / N·m):
@@ -81,6 +82,13 @@ DIVERGENCE_WARNINGS = (
     mujoco.mjtWarning.mjWARN_CONTACTFULL,
     mujoco.mjtWarning.mjWARN_CNSTRFULL,
 )
+
+#: Default control period: 5 MuJoCo steps of 2 ms = 10 ms per control tick, 5 ticks per 20 Hz agent
+#: step.  Chosen by measurement (BENCHMARKS.md, "control rate"): at the top stiffness both controllers
+#: track as well at 10 ms as at 2 ms, stay stable, and the safety benchmark's counts are unchanged,
+#: while the controller costs 5× less per agent step.
+DEFAULT_SUBSTEPS = 5
+DEFAULT_TICKS_PER_AGENT_STEP = 5
 
 BOOL_KEYS = ("done", "terminated", "truncated", ("safety", "collision"), ("safety", "joint_limit"), ("safety", "diverged"))
 INT_KEYS = (("safety", "collision_count"), ("safety", "joint_limit_count"))
@@ -169,10 +177,12 @@ class JacoBatchedEnv(EnvBase):
 
     Args:
         num_envs: ``N``.
-        substeps: MuJoCo steps (2 ms each) per control tick; 1 ⇒ 500 Hz control.
-        max_ticks: episode length in control ticks (truncation); default 1024 agent steps × 25 ticks.
-        ticks_per_agent_step: control ticks per agent step of the agent-rate wrapper (25 ⇒ 20 Hz policy);
-            tasks use it to keep VICES's per-agent-step reward scale (see the task's docstring).
+        substeps: MuJoCo steps (2 ms each) per control tick; default 5 ⇒ a 10 ms control period
+            (:data:`DEFAULT_SUBSTEPS`, chosen by ``benchmarks/control_rate.py``); 1 ⇒ 500 Hz as in VICES.
+        max_ticks: episode length in control ticks (truncation); default 1024 agent steps.
+        ticks_per_agent_step: control ticks per agent step of the agent-rate wrapper (default 5 ⇒ a 20 Hz
+            policy at the 10 ms period; use 25 with ``substeps=1``); tasks divide their dense rewards by
+            it so that an agent step's summed reward keeps VICES's per-step scale at any control rate.
         collision_penalty, joint_limit_penalty: reward added at each event's onset (VICES door: −50).
         terminate_on_collision, terminate_on_joint_limit: end the episode on an event (the paper's default).
         joint_limit_margin: distance to a limit (rad) that counts as a joint-limit event (VICES door: 0.1).
@@ -195,9 +205,9 @@ class JacoBatchedEnv(EnvBase):
         self,
         num_envs: int = 1,
         *,
-        substeps: int = 1,
-        max_ticks: int = 1024 * 25,
-        ticks_per_agent_step: int = 25,
+        substeps: int = DEFAULT_SUBSTEPS,
+        max_ticks: int = 1024 * DEFAULT_TICKS_PER_AGENT_STEP,
+        ticks_per_agent_step: int = DEFAULT_TICKS_PER_AGENT_STEP,
         collision_penalty: float = -50.0,
         joint_limit_penalty: float = -50.0,
         terminate_on_collision: bool = True,

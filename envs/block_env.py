@@ -12,7 +12,8 @@ into :class:`~envs.base.JacoBatchedEnv`:
   EE position, quaternion (w x y z, sign fixed to ``w ≥ 0`` as :func:`envs.door.ee_kinematics` does),
   block − EE and goal − block;
 * reward, per control tick: :func:`envs.block.block_reward` (paper eq. 7, weights ``reward_config``,
-  default :class:`envs.block.BlockReward`) of the new state plus the base env's safety penalties;
+  default :class:`envs.block.BlockReward`) of the new state divided by ``ticks_per_agent_step`` (an
+  agent step sums to eq. 7's per-step value) plus the base env's safety penalties;
   success (block centre within :data:`envs.block.GOAL_TOLERANCE` of the goal) terminates the episode;
 * allowed contacts: the hand (:data:`envs.door.HAND_GEOMS`) on the block (:data:`envs.block.BLOCK_TASK_GEOMS`);
   every other robot contact (table, pedestal, obstacles, self) is a collision;
@@ -121,7 +122,8 @@ class BlockEnv(JacoBatchedEnv):
     def _task_step(self) -> tuple[np.ndarray, np.ndarray]:
         d_h2c, d_c2g = self.distances()
         c = self.reward_config
-        return block.block_reward(d_h2c, d_c2g, c.r_h2c, c.r_c2g, c.scale), block.block_success(d_c2g)
+        # per tick = per agent step / T, as the trajectory task: an agent step sums to paper eq. 7
+        return block.block_reward(d_h2c, d_c2g, c.r_h2c, c.r_c2g, c.scale) / self.ticks_per_agent_step, block.block_success(d_c2g)
 
     def _write_observation(self, out: np.ndarray) -> None:
         out[:, 0:7] = self._ee_block

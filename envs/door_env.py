@@ -10,9 +10,11 @@ them into :class:`~envs.base.JacoBatchedEnv`:
   EE position, quaternion (w x y z, sign fixed to ``w ≥ 0`` as :func:`envs.door.ee_kinematics` does),
   linear and angular velocity, handle position, hinge angle and velocity — read from sensors, so
   they are part of the per-tick gather;
-* reward, per control tick: :func:`envs.door.door_reward` of the new state (``reward_config``,
-  default :class:`envs.door.DoorReward`) plus the base env's safety penalties; success (the door
-  open and still, :func:`envs.door.door_success`) terminates the episode;
+* reward, per control tick: the dense terms of :func:`envs.door.door_reward` of the new state
+  (``reward_config``, default :class:`envs.door.DoorReward`) divided by ``ticks_per_agent_step`` (so an
+  agent step's summed reward has VICES's per-step scale at any control rate), the success bonus
+  once, plus the base env's safety penalties; success (the door open and still,
+  :func:`envs.door.door_success`) terminates the episode;
 * allowed contacts: the hand (:data:`envs.door.HAND_GEOMS`) on the door panel, stem and grip
   (:data:`envs.door.DOOR_TASK_GEOMS`); every other robot contact (table, pedestal, door post,
   obstacles, self) is a collision;
@@ -107,8 +109,11 @@ class DoorEnv(JacoBatchedEnv):
 
     def _task_step(self) -> tuple[np.ndarray, np.ndarray]:
         angle, velocity = self.hinge_angle, self.hinge_velocity
+        success = door.door_success(angle, velocity, self.reward_config)
         reward = door.door_reward(angle, velocity, self.handle_distance(), self.reward_config)
-        return reward, door.door_success(angle, velocity, self.reward_config)
+        # dense terms per tick = per agent step / T (as the trajectory task); the success bonus once
+        bonus = self.reward_config.success * success
+        return (reward - bonus) / self.ticks_per_agent_step + bonus, success
 
     def _write_observation(self, out: np.ndarray) -> None:
         out[:, 0:13] = self._ee_block

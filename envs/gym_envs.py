@@ -22,7 +22,7 @@ Each is a :class:`JacoGymEnv`: a ``gymnasium.Env`` around the batched TorchRL en
   the batched env clips to the same limits and rejects NaN/inf.
 * **observation** — the task's agent vector ``"observation"`` (``Box(-inf, inf, (D,), float32)``; D = 29 for
   the trajectory task).
-* **step** — ``ticks_per_step`` control ticks (default 1 = 2 ms at ``substeps=1``) at a constant torque;
+* **step** — ``ticks_per_step`` control ticks (default 1: one 10 ms tick at the default ``substeps=5``) at a constant torque;
   the reward is the sum of the ticks' rewards (per-tick scale, see the task's docstring), and the step
   stops early when the episode ends.  The task truncates by itself after ``max_ticks`` ticks, so no
   ``TimeLimit`` is registered.

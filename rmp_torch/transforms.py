@@ -282,7 +282,15 @@ class VICESTransform(ControllerTransform):
 #: the env's 0.1 rad event margin (14 of 16 joint-limit scenes still had an event); acting on the soft
 #: range ``[l + 0.15, u − 0.15]`` with λ = 0.1 and joint damping ν_d = 5 /s near the limits removed
 #: them without a posture pull (ν_p stays ~0, so free-space tracking is unbiased).
-DEFAULT_TREE_OPTIONS: dict = {"joint_limit": {"margin": 0.15, "lam": 0.1, "nu_d": 5.0}}
+#: The weak joint damping (``a = −2 q̇``, metric ``0.01 I``) is for the null space: without it the tree
+#: leaves the arm's self-motion undetermined and joints 1 and 3 spun up to ±13 rad/s in opposite
+#: directions while the EE held still (benchmarks/control_rate.py); with it the fastest joint stays
+#: near 1 rad/s.  VICES's null-space posture term does the same job there.
+DEFAULT_TREE_OPTIONS: dict = {
+    "joint_limit": {"margin": 0.15, "lam": 0.1, "nu_d": 5.0},
+    "joint_damping": True,
+    "damping": {"damping": 2.0, "weight": 0.01},
+}
 
 
 class RMPVICESTransform(ControllerTransform):

@@ -131,7 +131,7 @@ def test_non_finite_action_raises(bad: float) -> None:
 
 # ---- seeding and resets ---------------------------------------------------------------------------
 def _rollout(seed: int, ticks: int = 30) -> TensorDict:
-    env = TrajFollowEnv(3, seed=seed, max_ticks=20)
+    env = TrajFollowEnv(3, seed=seed, max_ticks=20, substeps=1)
     gen = torch.Generator().manual_seed(123)
     actions = 3.0 * torch.randn(ticks, 3, 7, generator=gen)
     step = iter(actions)
@@ -186,7 +186,7 @@ def test_partial_step_only_advances_flagged_envs() -> None:
     td = hold(env.reset())
     td["_step"] = torch.tensor([[True], [False]])
     out = env.step(td)["next"]
-    assert [d.time for d in env.datas] == [pytest.approx(0.002), 0.0] and env.ticks.tolist() == [1, 0]
+    assert [d.time for d in env.datas] == [pytest.approx(0.002 * env.substeps), 0.0] and env.ticks.tolist() == [1, 0]
     assert out["reward"][1, 0] == 0 and not out["done"].any()
 
 
@@ -201,12 +201,12 @@ def _sphere_on_hand(env: TrajFollowEnv, i: int, slot: int = 0) -> None:
 
 
 def test_collision_flagged_penalised_terminates_and_survives_reset() -> None:
-    env = TrajFollowEnv(2, seed=0)
+    env = TrajFollowEnv(2, seed=0, substeps=1)  # one 2 ms tick: the scene without the sphere barely moves
     td = env.reset()
     _sphere_on_hand(env, 0)
     td = env.current_state()
     assert td["obstacles", "sphere_mask"][0].tolist() == [1.0, 0.0]
-    reference = TrajFollowEnv(2, seed=0)  # same scene without the sphere: reward without the penalty
+    reference = TrajFollowEnv(2, seed=0, substeps=1)  # same scene without the sphere: reward without the penalty
     ref = reference.step(hold(reference.reset()))
     step, reset = env.step_and_maybe_reset(hold(td))
     nxt = step["next"]
@@ -272,7 +272,7 @@ def test_joint_limit_event(margin: float, offset: float, expected: bool) -> None
     assert td["terminated"][:, 0].tolist() == [expected, expected]
     assert td["safety", "joint_limit_count"][:, 0].tolist() == [int(expected)] * 2
     if expected:
-        assert (td["reward"][:, 0] < -49).all()
+        assert (td["reward"][:, 0] < -50 + 30.0 / env.ticks_per_agent_step).all()  # penalty + at most the dense term
 
 
 @pytest.mark.parametrize("corrupt", ["qvel", "qpos"])

@@ -100,7 +100,7 @@ def test_block_env_mass_matrix_with_free_joint() -> None:
 
 # ---- observations against an independent MuJoCo state -----------------------------------------
 def test_door_observation_matches_independent_state() -> None:
-    env = DoorEnv(3, seed=2, dtype=torch.float64)
+    env = DoorEnv(3, seed=2, dtype=torch.float64, substeps=1)
     td = random_steps(env, 10)["next"]
     env.datas[1].qpos[DOF] = 0.6  # a door that is open and moving
     env.datas[1].qvel[DOF] = -0.3
@@ -121,7 +121,7 @@ def test_door_observation_matches_independent_state() -> None:
 
 
 def test_block_observation_matches_independent_state() -> None:
-    env = BlockEnv(3, seed=3, dtype=torch.float64)
+    env = BlockEnv(3, seed=3, dtype=torch.float64, substeps=1)
     random_steps(env, 10)
     env.datas[2].qpos[DOF - 1] += 3.6  # hand turned by ~π: MuJoCo's quaternion sensor gives w < 0 there
     env.refresh([2])
@@ -155,9 +155,11 @@ def test_door_reward_hand_calculation_and_success() -> None:
         theta, theta_dot = d.qpos[DOF], d.qvel[DOF]
         dist = np.linalg.norm(d.site_xpos[site_ee] - d.site_xpos[site_handle])
         success = theta >= 1.04 and abs(theta_dot) < 0.05
-        expected = 0.5 * (1 - math.tanh(3 * dist)) + 30 * min(max(theta / 1.04, 0.0), 1.0) - 10 * abs(theta_dot) + 500 * success
-        assert out["reward"][i, 0].item() == pytest.approx(expected, abs=1e-9)
-        assert out["reward"][i, 0].item() == pytest.approx(float(D.door_reward(theta, theta_dot, dist)), abs=1e-9)
+        dense = 0.5 * (1 - math.tanh(3 * dist)) + 30 * min(max(theta / 1.04, 0.0), 1.0) - 10 * abs(theta_dot)
+        ticks = env.ticks_per_agent_step  # dense terms per tick = per agent step / T; the bonus once
+        assert out["reward"][i, 0].item() == pytest.approx(dense / ticks + 500 * success, abs=1e-9)
+        unscaled = float(D.door_reward(theta, theta_dot, dist))
+        assert out["reward"][i, 0].item() == pytest.approx((unscaled - 500 * success) / ticks + 500 * success, abs=1e-9)
         assert out["terminated"][i, 0].item() == success
     assert not out["terminated"][0, 0] and out["terminated"][1, 0] and out["reward"][1, 0] > 500
     assert not out["safety", "collision"].any()
@@ -173,12 +175,12 @@ def test_block_reward_hand_calculation_and_success() -> None:
         h2c = np.linalg.norm(block - d.site("ee_site").xpos)
         c2g = np.linalg.norm(goal - block)
         expected = 1.0 * (1 - math.tanh(20 * h2c)) + 5.0 * (1 - math.tanh(20 * c2g))
-        assert out["reward"][i, 0].item() == pytest.approx(expected, abs=1e-9)
+        assert out["reward"][i, 0].item() == pytest.approx(expected / env.ticks_per_agent_step, abs=1e-9)
         assert not out["terminated"][i, 0]
     # the block on the goal: success terminates, the c2g term pays (almost) its maximum 5
     env.set_task([1], env.goal_position[1][None], env.goal_position[1][None])
     out = env.step(hold(env.current_state()))["next"]
-    assert out["terminated"].tolist() == [[False], [True]] and out["reward"][1, 0] > 4.9
+    assert out["terminated"].tolist() == [[False], [True]] and out["reward"][1, 0] * env.ticks_per_agent_step > 4.9
 
 
 # ---- the door plane follows the hinge -------------------------------------------------------------

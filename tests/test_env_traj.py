@@ -85,7 +85,7 @@ def test_reaching_a_via_point_pays_100_and_advances() -> None:
     assert td["observation"][0, 25:29].tolist() == [1.0, 0.0, 0.0, 0.0] and env.current[0] == 1
     td = env.step(hold(td))["next"]  # next tick: dense term towards via point 1
     d = np.linalg.norm(td["robot", "ee_position"][0].numpy() - points[0, 1])
-    assert td["reward"][0, 0].item() == pytest.approx(dense(d), rel=1e-12)
+    assert td["reward"][0, 0].item() == pytest.approx(dense(d, env.ticks_per_agent_step), rel=1e-12)
 
 
 def test_completion_bonus_and_termination() -> None:
@@ -93,8 +93,8 @@ def test_completion_bonus_and_termination() -> None:
     env.reset()
     _scene(env, np.array([0.0, 0.01, 0.0]), current=3)
     td = env.step(hold(env.current_state()))["next"]
-    # 25 per agent step left after this tick: floor((1000 − 1) / 25) = 39
-    assert td["reward"][0, 0].item() == 100.0 + 25.0 * 39
+    # 25 per agent step left after this tick: floor((1000 − 1) / T)
+    assert td["reward"][0, 0].item() == 100.0 + 25.0 * ((1000 - 1) // env.ticks_per_agent_step)
     assert td["terminated"].all() and td["done"].all() and not td["truncated"].any()
     assert td["observation"][0, 25:29].tolist() == [1.0] * 4
 

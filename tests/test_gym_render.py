@@ -127,7 +127,8 @@ def test_ticks_per_step_aggregates_ticks() -> None:
     np.testing.assert_array_equal(obs, steps[-1][0])
     assert reward == pytest.approx(sum(step[1] for step in steps), rel=1e-12)
     assert info["ticks"] == 5
-    assert coarse.unwrapped.metadata["render_fps"] == pytest.approx(100.0)
+    tick_seconds = 0.002 * coarse.unwrapped.batched.substeps
+    assert coarse.unwrapped.metadata["render_fps"] == pytest.approx(1.0 / (5 * tick_seconds))
 
 
 def test_write_rollout_gif_pillow(tmp_path) -> None:

@@ -1,0 +1,108 @@
+"""Agent steps per second of the trajectory env under the raw torque action, VICES and RMP-VICES.
+
+All three run through :class:`rmp_torch.transforms.AgentRateTransform` at the default control rate
+(25 ticks of 2 ms per 20 Hz agent step), in the same run, alternating per repeat, best and median of
+the repeats kept (noisy 2-core machine):
+
+* ``raw`` — ``TransformedEnv(env, AgentRateTransform(25))`` with a zero joint torque held;
+* ``vices`` / ``rmp_vices`` — ``controlled_env(env, kind)`` with a zero VICES action (hold the pose).
+
+Each repeat starts from a reset and runs ``--steps`` agent steps (the unpowered arm reaches the floor
+after ~80 ticks, so ``raw`` stays contact-free for 3 agent steps; episodes never end: termination is
+off).  The controllers compute in the env's float32.
+
+    python benchmarks/controllers.py [--quick] [--sizes 1,16,64,256] [--profile 64]
+
+Last line: JSON with ``agent_steps_per_s_{kind}_n{N}``, ``rmp_over_vices_n{N}`` and ``rmp_over_raw_n{N}``,
+``vices_over_raw_n{N}`` (time ratios per agent step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import os
+import platform
+import pstats
+import time
+
+os.environ.setdefault("RL_WARNINGS", "0")
+
+import torch  # noqa: E402
+from torchrl.envs import TransformedEnv  # noqa: E402
+
+from envs import TrajFollowEnv  # noqa: E402
+from rmp_torch.transforms import AgentRateTransform, controlled_env  # noqa: E402
+
+KINDS = ("raw", "vices", "rmp_vices")
+
+
+def make(kind: str, n: int, ticks: int) -> TransformedEnv:
+    base = TrajFollowEnv(num_envs=n, seed=0, terminate_on_collision=False, terminate_on_joint_limit=False)
+    if kind == "raw":
+        return TransformedEnv(base, AgentRateTransform(ticks))
+    return controlled_env(base, kind, ticks=ticks)
+
+
+def run(env: TransformedEnv, steps: int) -> float:
+    """Seconds for ``steps`` agent steps after a reset (the reset is not timed)."""
+    action = torch.zeros(env.action_spec.shape, dtype=env.action_spec.dtype)
+    td = env.reset()
+    start = time.perf_counter()
+    for _ in range(steps):
+        td = env.step(td.set("action", action))["next"]
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="N = 1, 16, 64; 2 agent steps; 3 repeats (< 60 s)")
+    parser.add_argument("--sizes", default="1,16,64,256")
+    parser.add_argument("--steps", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--ticks", type=int, default=25, help="control ticks per agent step")
+    parser.add_argument("--profile", type=int, default=0, help="cProfile RMP-VICES at this N and print the top entries")
+    args = parser.parse_args()
+    if args.quick:
+        args.sizes, args.steps, args.repeats = "1,16,64", 2, 3
+    torch.set_num_threads(1)  # the env loop is single-threaded; intra-op threads only add wake-ups here
+    sizes = [int(s) for s in args.sizes.split(",")]
+    if args.profile:
+        env = make("rmp_vices", args.profile, args.ticks)
+        run(env, 1)
+        prof = cProfile.Profile()
+        prof.enable()
+        run(env, args.steps)
+        prof.disable()
+        pstats.Stats(prof).sort_stats("cumulative").print_stats(30)
+    out: dict[str, object] = {}
+    for n in sizes:
+        envs = {kind: make(kind, n, args.ticks) for kind in KINDS}
+        for env in envs.values():
+            run(env, 1)  # warm-up (first-call allocations, kinematics caches)
+        samples: dict[str, list[float]] = {kind: [] for kind in KINDS}
+        for _ in range(args.repeats):
+            for kind, env in envs.items():
+                samples[kind].append(run(env, args.steps) / args.steps)
+        best = {kind: min(v) for kind, v in samples.items()}
+        median = {kind: sorted(v)[len(v) // 2] for kind, v in samples.items()}
+        for kind in KINDS:
+            out[f"agent_steps_per_s_{kind}_n{n}"] = round(n / best[kind], 1)
+            out[f"agent_steps_per_s_{kind}_n{n}_median"] = round(n / median[kind], 1)
+        out[f"rmp_over_vices_n{n}"] = round(best["rmp_vices"] / best["vices"], 3)
+        out[f"rmp_over_raw_n{n}"] = round(best["rmp_vices"] / best["raw"], 3)
+        out[f"vices_over_raw_n{n}"] = round(best["vices"] / best["raw"], 3)
+        print(
+            f"N={n:4d}  s/agent-step  raw {best['raw']:.4f}  vices {best['vices']:.4f}  rmp_vices {best['rmp_vices']:.4f}"
+            f"  (rmp/vices {out[f'rmp_over_vices_n{n}']}, rmp/raw {out[f'rmp_over_raw_n{n}']})",
+            flush=True,
+        )
+    out["ticks_per_agent_step"] = args.ticks
+    out["machine"] = platform.processor() or platform.machine()
+    out["torch_threads"] = torch.get_num_threads()
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
