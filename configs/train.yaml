@@ -1,0 +1,77 @@
+# PPO training of a VICES / RMP-VICES agent (rmp-vices train; trainers/config.py composes this file).
+# Every key can be overridden on the command line, hydra style:
+#   rmp-vices train task=door controller=rmp_vices seed=3 collector.batches=20 env.num_envs=32
+#
+# PPO numbers: TorchRL's MuJoCo PPO recipe (pytorch/rl, sota-implementations/ppo/config_mujoco.yaml ->
+# torchrl/trainers/agents/config_mujoco.yaml, ppo_mujoco.py and utils_mujoco.py), except where the
+# RMP-VICES paper (Shaw et al., §IV) fixes a value: 2 x 64 tanh layers, 1024 agent steps per episode,
+# 4096 frames per batch, 367 batches (1.6 M frames).  ClipPPOLoss's library defaults differ from the
+# recipe (entropy 0.01 vs 0, critic 1.0 vs 0.25, smooth_l1 vs l2; shared/FACTS.md): the recipe's
+# values are stated explicitly below and passed explicitly by trainers/ppo.py.
+defaults:
+  - task: traj
+  - controller: rmp_vices
+  - _self_
+
+seed: 0
+# torch intra-op threads (null: torch's default, one per core).  1 by default: the batch is small (16 envs, mini-batches
+# of 64) and on a shared 2-core machine an OpenMP parallel region stalls whenever the other core is busy — measured
+# here with a neighbour holding one core: torch.tanh on [64, 64] took 7-10 ms with 2 threads, 2.6 µs with 1.
+torch_threads: 1
+
+env:
+  num_envs: 64             # simulations in one batched env.  Fastest of 16/32/64 on 2 cores (benchmarks/train.py, 1 batch,
+                           # traj + RMP-VICES): 101 / 203 / 287 frames/s; 128 / 256 gave 280 / 366 but cut each env's
+                           # rollout to 32 / 16 agent steps per batch.  64 envs: 64 steps per env per batch.
+  episode_steps: 1024      # agent steps per episode (paper); max_ticks = episode_steps * ticks
+  ticks: 5                 # control ticks per agent step: 20 Hz policy at the 10 ms control period
+  substeps: 5              # MuJoCo steps (2 ms) per control tick: 10 ms, the env default chosen by
+                           # benchmarks/control_rate.py (BENCHMARKS.md); VICES's 500 Hz is substeps=1, ticks=25
+
+collector:
+  frames_per_batch: 4096   # agent steps per PPO batch, all envs together (paper: 4096 steps per epoch)
+  batches: 367             # training budget in batches (paper: 367 epochs, 1.6 M frames)
+  total_frames: null       # alternative budget in frames (a multiple of frames_per_batch); overrides batches
+
+model:
+  hidden: [64, 64]         # paper: two hidden layers of 64 tanh units (actor and critic)
+  actor_init_gain: 1.0     # recipe: orthogonal init, gain 1.0 (actor) / 0.01 (critic), zero biases
+  critic_init_gain: 0.01
+  scale_lb: 1.0e-8         # recipe: AddStateIndependentNormalScale(scale_lb=1e-8)
+
+obs_norm:                  # recipe: VecNorm(decay=0.99999, eps=1e-2) then ClipTransform(-10, 10)
+  decay: 0.99999
+  eps: 0.01
+  clip: 10.0
+
+optim:
+  lr: 3.0e-4               # recipe
+  eps: 1.0e-5              # recipe: Adam(eps=1e-5)
+  weight_decay: 0.0        # recipe
+  anneal_lr: true          # recipe: linear decay to 0 over all network updates
+  max_grad_norm: null      # recipe: no gradient clipping (set a float to clip)
+
+loss:
+  gamma: 0.99              # recipe
+  gae_lambda: 0.95         # recipe
+  mini_batch_size: 64      # recipe
+  ppo_epochs: 10           # recipe
+  clip_epsilon: 0.2        # recipe
+  anneal_clip_epsilon: false   # recipe
+  critic_coef: 0.25        # recipe (ClipPPOLoss default 1.0)
+  entropy_coef: 0.0        # recipe (ClipPPOLoss default 0.01); 0 also switches the MC entropy estimate off
+  loss_critic_type: l2     # recipe (ClipPPOLoss default smooth_l1)
+  normalize_advantage: true    # recipe
+
+checkpoint:
+  every: 16                # batches between checkpoints; the envs are re-seeded and reset at these boundaries
+                           # (16 x 4096 / 64 envs = 1024 agent steps per env: exactly one episode, none is cut)
+  keep: 3                  # numbered checkpoints kept (plus last.pt)
+
+logger:
+  backend: csv             # csv | tensorboard | none
+  progress: true           # tqdm progress bar with live reward, collisions and joint-limit events
+
+output_dir: results        # runs live in {output_dir}/{task}/{controller}/seed{seed}
+run_dir: null              # explicit run directory (overrides the layout above)
+resume: auto               # auto: continue from {run_dir}/checkpoints/last.pt if it exists | never | always

@@ -1,0 +1,141 @@
+"""Evaluation protocol: Table I, episodes, scenes shared by every controller, figures, the --all command.
+
+Two tiny training runs (VICES and RMP-VICES on trajectory following, 1 batch each) are evaluated on a
+handful of short episodes with the real MuJoCo envs.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from contextlib import redirect_stdout
+
+import numpy as np
+import pytest
+
+from trainers.cli import main
+from trainers.config import ConfigError, compose_config
+from trainers.evaluate import EvalResult, evaluate_checkpoint, run_evaluation, table_rows, validate_eval_config
+from trainers.plots import _mean_std
+
+TINY = ["env.num_envs=2", "env.episode_steps=6", "env.ticks=2", "collector.frames_per_batch=8", "collector.batches=2"]
+TINY += ["loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
+EVAL = ["episodes=5", "num_envs=2", "episode_steps=4", "seed=3"]
+
+
+@pytest.fixture(scope="module")
+def results_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("results")
+    for controller in ("vices", "rmp_vices"):
+        with redirect_stdout(io.StringIO()):
+            assert main(["train", *TINY, f"controller={controller}", f"output_dir={root}"]) == 0
+    return root
+
+
+@pytest.fixture(scope="module")
+def evaluated(results_dir):
+    out = io.StringIO()
+    with redirect_stdout(out):
+        assert main(["evaluate", "--all", f"results_dir={results_dir}", *EVAL, "gif=true", "gif_steps=3"]) == 0
+    return results_dir / "evaluation", out.getvalue()
+
+
+def test_table_i_and_episodes(evaluated):
+    out_dir, stdout = evaluated
+    with (out_dir / "episodes.csv").open() as f:
+        episodes = list(csv.DictReader(f))
+    with (out_dir / "table_i.csv").open() as f:
+        table = {row["controller"]: row for row in csv.DictReader(f)}
+    assert sorted(table) == ["rmp_vices", "vices"]
+    for controller, row in table.items():
+        mine = [e for e in episodes if e["controller"] == controller]
+        assert len(mine) == 5 and int(row["episodes"]) == 5 and int(row["runs"]) == 1 and row["task"] == "traj"
+        rewards = np.array([float(e["reward"]) for e in mine])
+        assert np.isclose(float(row["reward_mean"]), rewards.mean()) and np.isclose(float(row["reward_std"]), rewards.std())
+        collisions = sum(int(e["collisions"]) for e in mine)
+        assert np.isclose(float(row["collisions_per_100"]), 100 * collisions / 5)
+        assert all(1 <= int(e["length"]) <= 4 for e in mine)
+    md = (out_dir / "table_i.md").read_text()
+    assert "| VICES | traj-follow |" in md and "| RMP-VICES | traj-follow |" in md and " ± " in md
+    for name in ("collision_forces.png", "training_curves.png"):
+        data = (out_dir / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, name
+    # a gif per controller, or a clean skip with the reason (no OpenGL)
+    for controller in ("vices", "rmp_vices"):
+        line = next(line for line in stdout.splitlines() if line.startswith(f"gif_traj_{controller}:"))
+        gif = out_dir / f"rollout_traj_{controller}.gif"
+        assert ("skipped:" in line) or gif.read_bytes()[:3] == b"GIF"
+
+
+def test_same_scenes_for_every_controller_and_any_num_envs(results_dir):
+    a = evaluate_checkpoint(results_dir / "traj" / "vices" / "seed0", episodes=5, episode_steps=4, num_envs=2, seed=3)
+    b = evaluate_checkpoint(results_dir / "traj" / "rmp_vices" / "seed0", episodes=5, episode_steps=4, num_envs=2, seed=3)
+    c = evaluate_checkpoint(results_dir / "traj" / "vices" / "seed0", episodes=5, episode_steps=4, num_envs=5, seed=3)
+    other = evaluate_checkpoint(results_dir / "traj" / "vices" / "seed0", episodes=5, episode_steps=4, num_envs=2, seed=4)
+    assert a.sphere_centers.shape == (5, 2, 3)
+    np.testing.assert_array_equal(a.sphere_centers, b.sphere_centers)
+    np.testing.assert_array_equal(a.sphere_centers, c.sphere_centers)
+    assert not np.allclose(a.sphere_centers, other.sphere_centers)  # the seed picks the scenes
+    assert len({tuple(s.ravel()) for s in a.sphere_centers}) == 5  # every episode its own scene
+    assert np.all(np.abs(a.sphere_centers) < 2.0)  # placed in the workspace, not parked
+    # deterministic policy: the same checkpoint and scenes give the same episodes, whatever the batch
+    np.testing.assert_allclose(a.rewards, c.rewards, rtol=1e-4)
+
+
+def test_table_rows_pool_seeds():
+    def result(controller, rewards, collisions, joint_limits):
+        n = len(rewards)
+        return EvalResult(
+            "door",
+            controller,
+            0,
+            "x",
+            0,
+            np.array(rewards, float),
+            np.full(n, 4),
+            np.array(collisions),
+            np.array(joint_limits),
+            np.zeros(0),
+            np.zeros((n, 2, 3)),
+        )
+
+    rows = table_rows(
+        [result("rmp_vices", [1, 3], [0, 1], [0, 0]), result("rmp_vices", [5, 7], [1, 1], [1, 0]), result("vices", [2, 2], [0, 0], [1, 1])]
+    )
+    assert [r["controller"] for r in rows] == ["vices", "rmp_vices"]
+    rmp = rows[1]
+    assert (rmp["runs"], rmp["episodes"], rmp["reward_mean"]) == (2, 4, 4.0)
+    assert np.isclose(rmp["reward_std"], np.std([1, 3, 5, 7]))
+    assert (rmp["collisions_per_100"], rmp["joint_limits_per_100"]) == (75.0, 25.0)
+    assert rows[0]["joint_limits_per_100"] == 100.0
+
+
+def test_training_curve_mean_and_std_over_seeds():
+    frames = np.array([8, 16, 24])
+    grid, mean, std = _mean_std([(frames, np.array([1.0, 2.0, 3.0])), (frames, np.array([3.0, 2.0, 5.0])), (np.zeros(0), np.zeros(0))])
+    np.testing.assert_array_equal(grid, frames)
+    np.testing.assert_allclose(mean, [2.0, 2.0, 4.0])
+    np.testing.assert_allclose(std, [1.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize(
+    "overrides, field",
+    [
+        (["episodes=0"], "episodes"),
+        (["num_envs=-1"], "num_envs"),
+        (["episode_steps=0"], "episode_steps"),
+        ([], "checkpoint"),
+        (["checkpoint=/no/such/run"], "checkpoint"),
+    ],
+)
+def test_bad_eval_configs_name_the_field(overrides, field, capsys):
+    cfg = compose_config("evaluate", overrides)
+    with pytest.raises(ConfigError, match=field):
+        validate_eval_config(cfg)
+    assert main(["evaluate", *overrides]) == 2
+    assert field in capsys.readouterr().err
+
+
+def test_all_needs_checkpoints(tmp_path):
+    with pytest.raises(ConfigError, match="results_dir"):
+        run_evaluation(compose_config("evaluate", ["all=true", f"results_dir={tmp_path}"]))

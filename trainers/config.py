@@ -1,0 +1,168 @@
+"""Hydra configs of the trainer and the evaluation: composition (no hydra run dirs) and validation.
+
+The YAML files live in ``configs/`` at the repository root (``train.yaml`` with the groups ``task/`` and
+``controller/``, ``evaluate.yaml``); :data:`CONFIG_DIR` points there, or to ``$RMP_VICES_CONFIG_DIR``.
+:func:`compose_config` uses hydra's compose API, so command-line overrides work as in a hydra app
+(``task=door controller=vices seed=3 collector.batches=20``) but nothing is written to disk.
+
+:func:`validate_train_config` checks a composed config before any env is built and raises
+:class:`ConfigError` naming the offending field.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+CONFIG_DIR = Path(os.environ.get("RMP_VICES_CONFIG_DIR", Path(__file__).resolve().parents[1] / "configs"))
+#: The tasks and controllers a config may name (the config groups' files must match).
+TASKS = ("traj", "door", "block")
+CONTROLLERS = ("vices", "rmp_vices")
+ENV_CLASSES = {"traj": "TrajFollowEnv", "door": "DoorEnv", "block": "BlockEnv"}
+
+
+class ConfigError(ValueError):
+    """A config value that cannot work; the message names the field (``collector.frames_per_batch``)."""
+
+
+def _group_options(group: str, config_dir: Path) -> list[str]:
+    return sorted(p.stem for p in (config_dir / group).glob("*.yaml"))
+
+
+def compose_config(name: str, overrides: Sequence[str] = (), config_dir: str | Path | None = None) -> DictConfig:
+    """Compose ``{config_dir}/{name}.yaml`` with hydra-style ``overrides`` (``key=value``, ``group=option``).
+
+    Raises :class:`ConfigError` for an unknown group option (``task=foo``) or key, naming it.
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+
+    config_dir = Path(config_dir or CONFIG_DIR).resolve()
+    if not (config_dir / f"{name}.yaml").is_file():
+        raise ConfigError(f"config '{name}.yaml' not found in {config_dir} (set RMP_VICES_CONFIG_DIR)")
+    for override in overrides:
+        key, sep, value = override.partition("=")
+        if not sep:
+            raise ConfigError(f"override {override!r} is not of the form key=value")
+        group = key.lstrip("+~")
+        if (config_dir / group).is_dir() and value not in _group_options(group, config_dir):
+            raise ConfigError(f"'{group}' must be one of {_group_options(group, config_dir)}, got {value!r}")
+    try:
+        with initialize_config_dir(config_dir=str(config_dir), version_base="1.3", job_name="rmp_vices"):
+            return compose(config_name=name, overrides=list(overrides))
+    except HydraException as err:  # e.g. "Could not override 'foo'. Key 'foo' is not in struct"
+        raise ConfigError(f"bad override in {list(overrides)}: {err}") from err
+
+
+def _positive_int(cfg: DictConfig, key: str) -> int:
+    value = OmegaConf.select(cfg, key)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"'{key}' must be a positive integer, got {value!r}")
+    return value
+
+
+def _positive_float(cfg: DictConfig, key: str, allow_zero: bool = False) -> float:
+    value = OmegaConf.select(cfg, key)
+    if isinstance(value, bool) or not isinstance(value, int | float) or value < 0 or (value == 0 and not allow_zero):
+        kind = "non-negative" if allow_zero else "positive"
+        raise ConfigError(f"'{key}' must be a {kind} number, got {value!r}")
+    return float(value)
+
+
+def total_batches(cfg: DictConfig) -> int:
+    """The training budget in batches (``collector.total_frames / frames_per_batch`` or ``collector.batches``)."""
+    if cfg.collector.total_frames is not None:
+        return int(cfg.collector.total_frames) // int(cfg.collector.frames_per_batch)
+    return int(cfg.collector.batches)
+
+
+def validate_train_config(cfg: DictConfig) -> None:
+    """Raise :class:`ConfigError` (naming the field) unless ``cfg`` describes a run that can work."""
+    if cfg.task.name not in TASKS:
+        raise ConfigError(f"'task.name' must be one of {list(TASKS)}, got {cfg.task.name!r}")
+    if cfg.task.env_class != ENV_CLASSES[cfg.task.name]:
+        raise ConfigError(f"'task.env_class' of task {cfg.task.name!r} must be {ENV_CLASSES[cfg.task.name]!r}, got {cfg.task.env_class!r}")
+    if cfg.controller.name not in CONTROLLERS:
+        raise ConfigError(f"'controller.name' must be one of {list(CONTROLLERS)}, got {cfg.controller.name!r}")
+    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or cfg.seed < 0:
+        raise ConfigError(f"'seed' must be a non-negative integer, got {cfg.seed!r}")
+    if cfg.torch_threads is not None:
+        _positive_int(cfg, "torch_threads")
+    for key in ("env.num_envs", "env.episode_steps", "env.ticks", "env.substeps", "collector.frames_per_batch"):
+        _positive_int(cfg, key)
+    for key in ("loss.mini_batch_size", "loss.ppo_epochs", "checkpoint.every", "checkpoint.keep"):
+        _positive_int(cfg, key)
+    num_envs, fpb = cfg.env.num_envs, cfg.collector.frames_per_batch
+    if fpb % num_envs:
+        raise ConfigError(f"'collector.frames_per_batch' ({fpb}) must be a multiple of 'env.num_envs' ({num_envs})")
+    if cfg.collector.total_frames is not None:
+        total = _positive_int(cfg, "collector.total_frames")
+        if total < fpb:
+            raise ConfigError(f"'collector.total_frames' ({total}) must be >= 'collector.frames_per_batch' ({fpb})")
+        if total % fpb:
+            raise ConfigError(f"'collector.total_frames' ({total}) must be a multiple of 'collector.frames_per_batch' ({fpb})")
+    else:
+        _positive_int(cfg, "collector.batches")
+    steps_per_segment = cfg.checkpoint.every * fpb // num_envs
+    if steps_per_segment % cfg.env.episode_steps:
+        warnings.warn(
+            f"a checkpoint segment is {steps_per_segment} agent steps per env, not a multiple of 'env.episode_steps' "
+            f"({cfg.env.episode_steps}): episodes are cut where the envs are reset at checkpoints (see trainers/ppo.py)",
+            stacklevel=2,
+        )
+    if cfg.loss.mini_batch_size > fpb:
+        raise ConfigError(f"'loss.mini_batch_size' ({cfg.loss.mini_batch_size}) must be <= 'collector.frames_per_batch' ({fpb})")
+    if fpb % cfg.loss.mini_batch_size:
+        raise ConfigError(f"'collector.frames_per_batch' ({fpb}) must be a multiple of 'loss.mini_batch_size' ({cfg.loss.mini_batch_size})")
+    for key in ("optim.lr", "optim.eps", "obs_norm.eps", "obs_norm.clip", "loss.clip_epsilon"):
+        _positive_float(cfg, key)
+    for key in ("optim.weight_decay", "loss.critic_coef", "loss.entropy_coef"):
+        _positive_float(cfg, key, allow_zero=True)
+    for key in ("loss.gamma", "loss.gae_lambda", "obs_norm.decay"):
+        value = OmegaConf.select(cfg, key)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 < value <= 1.0:
+            raise ConfigError(f"'{key}' must be in (0, 1], got {value!r}")
+    if cfg.optim.max_grad_norm is not None:
+        _positive_float(cfg, "optim.max_grad_norm")
+    if cfg.loss.loss_critic_type not in ("l1", "l2", "smooth_l1"):
+        raise ConfigError(f"'loss.loss_critic_type' must be l1, l2 or smooth_l1, got {cfg.loss.loss_critic_type!r}")
+    hidden = cfg.model.hidden
+    if not hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden):
+        raise ConfigError(f"'model.hidden' must be a non-empty list of positive integers, got {list(hidden) if hidden else hidden!r}")
+    if cfg.logger.backend not in ("csv", "tensorboard", "none", None):
+        raise ConfigError(f"'logger.backend' must be csv, tensorboard or none, got {cfg.logger.backend!r}")
+    import envs
+    from envs.base import JacoBatchedEnv
+    from rmp_torch.transforms import ControllerTransform, RMPVICESTransform, VICESTransform
+
+    _check_kwargs("task.env_kwargs", cfg.task.env_kwargs, [getattr(envs, cfg.task.env_class), JacoBatchedEnv.__init__])
+    transform = {"vices": VICESTransform, "rmp_vices": RMPVICESTransform}[cfg.controller.name]
+    _check_kwargs("controller.kwargs", cfg.controller.kwargs, [transform.__init__, ControllerTransform.__init__])
+    if cfg.resume not in ("auto", "never", "always"):
+        raise ConfigError(f"'resume' must be auto, never or always, got {cfg.resume!r}")
+
+
+def _check_kwargs(field: str, kwargs: DictConfig, targets: Sequence[object]) -> None:
+    """``kwargs`` must name parameters of one of ``targets`` (callables whose ``**kwargs`` pass down the list)."""
+    import inspect
+
+    allowed: set[str] = set()
+    for target in targets:
+        allowed |= {n for n, p in inspect.signature(target).parameters.items() if p.kind is not p.VAR_KEYWORD}
+    reserved = {"self", "num_envs", "eval_obstacles", "substeps", "max_ticks", "ticks_per_agent_step", "seed", "robot"}
+    for key in kwargs or {}:
+        if key not in allowed or key in reserved:
+            raise ConfigError(
+                f"'{field}.{key}' is not an option here (set by the trainer or unknown); options: {sorted(allowed - reserved)}"
+            )
+
+
+def run_dir(cfg: DictConfig) -> Path:
+    """``cfg.run_dir`` or ``{output_dir}/{task}/{controller}/seed{seed}``."""
+    if cfg.run_dir:
+        return Path(cfg.run_dir)
+    return Path(cfg.output_dir) / cfg.task.name / cfg.controller.name / f"seed{cfg.seed}"

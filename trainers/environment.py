@@ -1,0 +1,73 @@
+"""The training / evaluation env of a config: task env → controller → agent rate → observation normalisation.
+
+``make_env(cfg, num_envs, seed)`` builds, for ``cfg.task`` and ``cfg.controller``::
+
+    TransformedEnv(TaskEnv(N, max_ticks = episode_steps · ticks, ticks_per_agent_step = ticks, seed),
+                   Compose(Controller, AgentRateTransform(ticks),           # rmp_torch.transforms.controlled_env
+                           VecNormV2("observation"), ClipTransform(±clip),  # the MuJoCo PPO recipe's obs norm
+                           RewardSum(), StepCounter()))
+
+One env step is one **agent** step (``ticks`` control ticks of 2 ms · ``substeps``); ``"observation"`` is
+normalised (running mean / std, clipped), ``"episode_reward"`` is the running return of the episode.
+The normalisation statistics are state of the env: :func:`obs_norm` finds the transform so the trainer can
+checkpoint it (``state_dict``) and the evaluation can load and freeze it.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+os.environ.setdefault("RL_WARNINGS", "0")  # torchrl's C++ extension does not load on torch 2.13 (shared/FACTS.md)
+
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from torchrl.envs import ClipTransform, RewardSum, StepCounter, TransformedEnv, VecNormV2  # noqa: E402
+
+import envs  # noqa: E402
+from rmp_torch.transforms import controlled_env  # noqa: E402
+
+
+def make_env(
+    cfg: DictConfig,
+    num_envs: int,
+    seed: int,
+    *,
+    eval_obstacles: bool = False,
+    episode_steps: int | None = None,
+) -> TransformedEnv:
+    """The agent-rate env of ``cfg`` (see the module docstring) with ``num_envs`` simulations seeded by ``seed``.
+
+    ``eval_obstacles`` selects the evaluation scenes (2 random spheres, radius 5 cm); ``episode_steps``
+    overrides ``cfg.env.episode_steps`` (agent steps per episode).
+    """
+    ticks = int(cfg.env.ticks)
+    steps = int(episode_steps if episode_steps is not None else cfg.env.episode_steps)
+    env_class = getattr(envs, cfg.task.env_class)
+    base = env_class(
+        num_envs,
+        eval_obstacles=eval_obstacles,
+        substeps=int(cfg.env.substeps),
+        max_ticks=steps * ticks,
+        ticks_per_agent_step=ticks,
+        seed=int(seed),
+        **OmegaConf.to_container(cfg.task.env_kwargs, resolve=True),
+    )
+    env = controlled_env(base, cfg.controller.name, ticks=ticks, **OmegaConf.to_container(cfg.controller.kwargs, resolve=True))
+    # One set of statistics for all N envs (reduce_batch_dims), so a checkpoint's statistics fit an eval env of
+    # any size; torchrl calls batched containers "experimental" here, the update is the exact batched one.
+    warnings.filterwarnings("ignore", message="Support of VecNormV2 for containers with non-empty batch-size")
+    env.append_transform(
+        VecNormV2(in_keys=["observation"], decay=float(cfg.obs_norm.decay), eps=float(cfg.obs_norm.eps), reduce_batch_dims=True)
+    )
+    env.append_transform(ClipTransform(in_keys=["observation"], low=-float(cfg.obs_norm.clip), high=float(cfg.obs_norm.clip)))
+    env.append_transform(RewardSum())
+    env.append_transform(StepCounter())
+    return env
+
+
+def obs_norm(env: TransformedEnv) -> VecNormV2:
+    """The env's observation-normalisation transform."""
+    for transform in env.transform:
+        if isinstance(transform, VecNormV2):
+            return transform
+    raise LookupError("the env has no VecNormV2 transform (was it built by trainers.environment.make_env?)")

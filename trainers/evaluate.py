@@ -1,0 +1,320 @@
+"""The paper's evaluation protocol (``rmp-vices evaluate``) and its Table I.
+
+For a checkpoint: ``episodes`` episodes (paper: 100) of its task in the evaluation scenes (2 random spheres of
+radius 5 cm, ``eval_obstacles=True``), with the deterministic policy (the TanhNormal's ``tanh(μ)``,
+``ExplorationType.DETERMINISTIC``) and the checkpoint's frozen observation normalisation.  Episode ``k``'s
+scene comes from the numpy stream ``SeedSequence(seed).spawn(…)[k]`` — the env's own per-env seeding
+(``envs.base.JacoBatchedEnv.set_seed``) — so it depends only on ``(seed, k)``: every controller, checkpoint
+and ``num_envs`` meets the same scenes.  Episodes run ``num_envs`` at a time; an episode ends at its first
+``done`` (a collision or joint-limit event terminates it, as in the paper) and the env then waits
+(TorchRL partial steps) until the round's last episode ends.
+
+Outputs (``out_dir``): ``table_i.md`` / ``table_i.csv`` (per controller × task: average reward ± std over the
+episodes, collisions and joint-limit events per 100 episodes), ``episodes.csv`` (one row per episode),
+``collision_forces.png`` (paper Fig. 4), ``training_curves.png`` (paper Fig. 5, from the runs' CSV logs) and,
+with ``gif=true``, ``rollout_{task}_{controller}.gif``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.envs import ExplorationType, set_exploration_type
+
+from trainers.checkpoint import LAST, load_checkpoint
+from trainers.config import ConfigError
+from trainers.environment import make_env, obs_norm
+from trainers.models import make_actor
+from trainers.plots import plot_collision_forces, plot_training_curves
+
+#: Table I columns (CSV header).
+TABLE_COLUMNS = ("controller", "task", "runs", "episodes", "reward_mean", "reward_std", "collisions_per_100", "joint_limits_per_100")
+
+
+@dataclass
+class EvalResult:
+    """Per-episode outcomes of one checkpoint (``E`` episodes).
+
+    Attributes:
+        task, controller, seed: the training run's.
+        checkpoint: the file evaluated; ``frames``: agent frames it was trained for.
+        rewards: ``[E]`` episode returns; ``lengths``: ``[E]`` agent steps.
+        collisions, joint_limits: ``[E]`` safety-event onsets per episode.
+        forces: ``[K]`` contact forces (N) of the ``K`` colliding agent steps, all episodes.
+        sphere_centers: ``[E, 2, 3]`` the scenes' sphere centres (m, world).
+    """
+
+    task: str
+    controller: str
+    seed: int
+    checkpoint: str
+    frames: int
+    rewards: np.ndarray
+    lengths: np.ndarray
+    collisions: np.ndarray
+    joint_limits: np.ndarray
+    forces: np.ndarray
+    sphere_centers: np.ndarray
+
+
+def validate_eval_config(cfg: DictConfig) -> None:
+    """Raise :class:`ConfigError` naming the field unless ``cfg`` (``configs/evaluate.yaml``) can work."""
+    for key in ("episodes", "num_envs", "gif_steps"):
+        value = cfg[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ConfigError(f"'{key}' must be a positive integer, got {value!r}")
+    if cfg.episode_steps is not None and (
+        isinstance(cfg.episode_steps, bool) or not isinstance(cfg.episode_steps, int) or cfg.episode_steps < 1
+    ):
+        raise ConfigError(f"'episode_steps' must be a positive integer or null, got {cfg.episode_steps!r}")
+    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
+        raise ConfigError(f"'seed' must be a non-negative integer, got {cfg.seed!r}")
+    if cfg.all:
+        if not Path(cfg.results_dir).is_dir():
+            raise ConfigError(f"'results_dir' {cfg.results_dir!r} is not a directory")
+    elif not cfg.checkpoint:
+        raise ConfigError("'checkpoint' is required (a .pt file or a run directory), or pass --all with 'results_dir'")
+    elif not Path(cfg.checkpoint).exists():
+        raise ConfigError(f"'checkpoint' {cfg.checkpoint!r} does not exist")
+
+
+def load_policy(state: dict) -> tuple[DictConfig, torch.nn.Module]:
+    """The training config and the actor (eval mode) of a checkpoint."""
+    cfg = OmegaConf.create(state["cfg"])
+    spec_env = make_env(cfg, num_envs=1, seed=0, episode_steps=1)
+    actor = make_actor(spec_env.observation_spec["observation"].shape[-1], spec_env.full_action_spec_unbatched, cfg.model)
+    spec_env.close()
+    actor.load_state_dict(state["actor"])
+    return cfg, actor.eval()
+
+
+def _eval_env(cfg: DictConfig, state: dict, num_envs: int, episode_steps: int):
+    env = make_env(cfg, num_envs=num_envs, seed=0, eval_obstacles=True, episode_steps=episode_steps)
+    norm = obs_norm(env)
+    if state["obs_norm"] is not None:
+        norm.load_state_dict(state["obs_norm"])
+    norm.freeze()  # evaluation must not move the training statistics
+    return env
+
+
+def _seed_episodes(env, seed: int, first: int) -> None:
+    """Give env ``i`` the numpy stream of episode ``first + i`` (see the module docstring)."""
+    base = env.base_env
+    base.rngs = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(first + i,))) for i in range(base.num_envs)]
+
+
+def evaluate_checkpoint(
+    path: str | Path, *, episodes: int = 100, episode_steps: int | None = None, num_envs: int = 20, seed: int = 12345
+) -> EvalResult:
+    """Run the protocol (module docstring) on one checkpoint file or run directory."""
+    state = load_checkpoint(path)
+    cfg, actor = load_policy(state)
+    steps = int(episode_steps or cfg.env.episode_steps)
+    n = min(num_envs, episodes)
+    env = _eval_env(cfg, state, n, steps)
+    out: dict[str, list] = defaultdict(list)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for first in range(0, episodes, n):
+            _seed_episodes(env, seed, first)
+            td = env.reset()
+            out["sphere_centers"].append(td.get(("obstacles", "sphere_centers")).numpy())
+            roll = env.rollout(steps, actor, auto_reset=False, tensordict=td, break_when_any_done=False, break_when_all_done=True)
+            done = roll.get(("next", "done"))[..., 0]  # [n, T]
+            # index of each episode's end: its first done, or the last step if the rollout stopped first
+            has_end = done.any(-1)
+            end = torch.where(has_end, done.float().argmax(-1), torch.full_like(has_end, done.shape[-1] - 1, dtype=torch.long))
+            rows = torch.arange(n)
+            nxt = roll.get("next")
+            out["rewards"].append(nxt.get("episode_reward")[rows, end, 0].numpy())
+            out["lengths"].append(nxt.get("step_count")[rows, end, 0].numpy())
+            out["collisions"].append(nxt.get(("safety", "collision_count"))[rows, end, 0].numpy())
+            out["joint_limits"].append(nxt.get(("safety", "joint_limit_count"))[rows, end, 0].numpy())
+            alive = torch.arange(done.shape[-1])[None] <= end[:, None]  # steps inside the episode
+            hit = nxt.get(("safety", "collision"))[..., 0] & alive
+            out["forces"].append(nxt.get(("safety", "collision_force"))[..., 0][hit].numpy())
+    env.close()
+    take = {key: np.concatenate(value)[:episodes] for key, value in out.items() if key != "forces"}
+    return EvalResult(
+        task=cfg.task.name,
+        controller=cfg.controller.name,
+        seed=int(cfg.seed),
+        checkpoint=str(path),
+        frames=int(state["frames"]),
+        rewards=take["rewards"].astype(np.float64),
+        lengths=take["lengths"].astype(np.int64),
+        collisions=take["collisions"].astype(np.int64),
+        joint_limits=take["joint_limits"].astype(np.int64),
+        forces=np.concatenate(out["forces"]).astype(np.float64) if out["forces"] else np.zeros(0),
+        sphere_centers=take["sphere_centers"],
+    )
+
+
+# ---- Table I ---------------------------------------------------------------------------------------
+def table_rows(results: list[EvalResult]) -> list[dict[str, object]]:
+    """Table I rows per (controller, task): episodes of all its checkpoints (seeds) pooled."""
+    groups: dict[tuple[str, str], list[EvalResult]] = defaultdict(list)
+    for r in results:
+        groups[(r.controller, r.task)].append(r)
+    rows = []
+    order = {"traj": 0, "door": 1, "block": 2}
+    for (controller, task), rs in sorted(groups.items(), key=lambda kv: (kv[0][0] != "vices", order.get(kv[0][1], 9))):
+        rewards = np.concatenate([r.rewards for r in rs])
+        n = len(rewards)
+        rows.append(
+            {
+                "controller": controller,
+                "task": task,
+                "runs": len(rs),
+                "episodes": n,
+                "reward_mean": float(rewards.mean()),
+                "reward_std": float(rewards.std()),
+                "collisions_per_100": 100.0 * float(sum(r.collisions.sum() for r in rs)) / n,
+                "joint_limits_per_100": 100.0 * float(sum(r.joint_limits.sum() for r in rs)) / n,
+            }
+        )
+    return rows
+
+
+_NAMES = {"vices": "VICES", "rmp_vices": "RMP-VICES", "traj": "traj-follow", "door": "door-open", "block": "block-push"}
+
+
+def write_table(rows: list[dict[str, object]], out_dir: Path) -> tuple[Path, Path]:
+    """``table_i.md`` and ``table_i.csv`` in ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv_path, md_path = out_dir / "table_i.csv", out_dir / "table_i.md"
+    with csv_path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=TABLE_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = [
+        "| controller | task | avg reward | collisions | joint-limit events | runs | episodes |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {_NAMES.get(r['controller'], r['controller'])} | {_NAMES.get(r['task'], r['task'])} "
+            f"| {r['reward_mean']:.0f} ± {r['reward_std']:.0f} | {r['collisions_per_100']:.0f} | {r['joint_limits_per_100']:.0f} "
+            f"| {r['runs']} | {r['episodes']} |"
+        )
+    lines.append("")
+    lines.append("Collisions and joint-limit events per 100 episodes (each ends its episode); reward: mean ± std over episodes.")
+    md_path.write_text("\n".join(lines) + "\n")
+    return md_path, csv_path
+
+
+def write_episodes(results: list[EvalResult], path: Path) -> Path:
+    """One CSV row per evaluated episode."""
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["controller", "task", "seed", "episode", "reward", "length", "collisions", "joint_limits", "checkpoint"])
+        for r in results:
+            for k in range(len(r.rewards)):
+                writer.writerow(
+                    [r.controller, r.task, r.seed, k, r.rewards[k], r.lengths[k], r.collisions[k], r.joint_limits[k], r.checkpoint]
+                )
+    return path
+
+
+# ---- rollout gif -------------------------------------------------------------------------------------
+def write_rollout_gif(path: str | Path, out: Path, *, steps: int, seed: int) -> Path | str:
+    """A gif of episode 0 of the evaluation scenes under the deterministic policy (one frame per agent step).
+
+    Returns the file, or the reason it was skipped (no OpenGL, no image writer).
+    """
+    from envs.render import EnvRenderer, gl_unavailable_reason, write_rollout
+
+    reason = gl_unavailable_reason()
+    if reason is not None:
+        return f"skipped: {reason}"
+    state = load_checkpoint(path)
+    cfg, actor = load_policy(state)
+    env = _eval_env(cfg, state, 1, int(cfg.env.episode_steps))
+    _seed_episodes(env, seed, 0)
+    frames = []
+    try:
+        with (
+            EnvRenderer(env.base_env, height=240, width=320) as renderer,
+            torch.no_grad(),
+            set_exploration_type(ExplorationType.DETERMINISTIC),
+        ):
+            td = env.reset()
+            frames.append(renderer.render(0))
+            for _ in range(steps):
+                td = env.step(actor(td))
+                frames.append(renderer.render(0))
+                if bool(td.get(("next", "done")).any()):
+                    break
+                td = env.step_mdp(td)
+        return write_rollout(frames, out, fps=10)
+    except (ImportError, RuntimeError) as err:  # a missing image writer or a GL context that fails late
+        return f"skipped: {err}"
+    finally:
+        env.close()
+
+
+# ---- the command -------------------------------------------------------------------------------------
+def find_checkpoints(results_dir: str | Path) -> list[Path]:
+    """Every run's ``checkpoints/last.pt`` under ``results_dir``, sorted."""
+    return sorted(Path(results_dir).rglob(f"checkpoints/{LAST}"))
+
+
+def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
+    """``rmp-vices evaluate``: evaluate one checkpoint or (``all``) every run under ``results_dir``; write the outputs."""
+    validate_eval_config(cfg)
+    if cfg.all:
+        checkpoints = find_checkpoints(cfg.results_dir)
+        if not checkpoints:
+            raise ConfigError(f"'results_dir' {cfg.results_dir!r} holds no checkpoints/{LAST}")
+        out_dir = Path(cfg.out_dir or Path(cfg.results_dir) / "evaluation")
+    else:
+        checkpoint = Path(cfg.checkpoint)
+        checkpoints = [checkpoint]
+        run = checkpoint if checkpoint.is_dir() else checkpoint.parent.parent
+        out_dir = Path(cfg.out_dir or run / "evaluation")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = [
+        evaluate_checkpoint(
+            path, episodes=int(cfg.episodes), episode_steps=cfg.episode_steps, num_envs=int(cfg.num_envs), seed=int(cfg.seed)
+        )
+        for path in checkpoints
+    ]
+    md, csv_path = write_table(table_rows(results), out_dir)
+    outputs: dict[str, Path | str] = {
+        "table_md": md,
+        "table_csv": csv_path,
+        "episodes_csv": write_episodes(results, out_dir / "episodes.csv"),
+    }
+    outputs["collision_forces_png"] = plot_collision_forces(results, out_dir / "collision_forces.png")
+    runs = [(r.task, r.controller, r.seed, _run_dir_of(Path(r.checkpoint))) for r in results]
+    outputs["training_curves_png"] = plot_training_curves(runs, out_dir / "training_curves.png")
+    if cfg.gif:
+        done: set[tuple[str, str]] = set()
+        for r in results:
+            if (r.task, r.controller) not in done:
+                done.add((r.task, r.controller))
+                key = f"gif_{r.task}_{r.controller}"
+                outputs[key] = write_rollout_gif(
+                    r.checkpoint, out_dir / f"rollout_{r.task}_{r.controller}.gif", steps=int(cfg.gif_steps), seed=int(cfg.seed)
+                )
+    return outputs
+
+
+def _run_dir_of(checkpoint: Path) -> Path:
+    return checkpoint if checkpoint.is_dir() else checkpoint.parent.parent
+
+
+def summary(result: EvalResult) -> str:
+    """One line: reward mean ± std, events per 100 episodes."""
+    n = len(result.rewards)
+    return (
+        f"{result.task}/{result.controller}/seed{result.seed}: reward {result.rewards.mean():.1f} ± {result.rewards.std():.1f}, "
+        f"collisions {100 * result.collisions.sum() / n:.0f}, joint-limit events {100 * result.joint_limits.sum() / n:.0f} per 100 episodes"
+        + ("" if math.isfinite(result.rewards.mean()) else " (non-finite rewards!)")
+    )

@@ -1,0 +1,103 @@
+"""Figures of the evaluation (matplotlib, Agg backend, PNG).
+
+* :func:`plot_collision_forces` — paper Fig. 4: histogram of the contact forces of the colliding agent
+  steps in the evaluation episodes, one panel per task, one colour per controller.
+* :func:`plot_training_curves` — paper Fig. 5: per-batch episode reward, collisions and joint-limit events
+  against agent frames, mean ± std over seeds, read from the runs' CSV logs (``train/reward``,
+  ``train/collisions``, ``train/joint_limits``).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; never needs a display
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from trainers.logs import read_scalar  # noqa: E402
+
+COLORS = {"vices": "tab:red", "rmp_vices": "tab:blue"}
+LABELS = {"vices": "VICES", "rmp_vices": "RMP-VICES", "traj": "trajectory following", "door": "door opening", "block": "block pushing"}
+TASK_ORDER = ("traj", "door", "block")
+#: (log scalar, axis label) of the training-curve rows.
+CURVES = (
+    ("train/reward", "episode reward"),
+    ("train/collisions", "collisions / batch"),
+    ("train/joint_limits", "joint-limit events / batch"),
+)
+
+
+def _tasks(tasks) -> list[str]:
+    present = set(tasks)
+    return [t for t in TASK_ORDER if t in present] + sorted(present - set(TASK_ORDER))
+
+
+def plot_collision_forces(results, path: Path) -> Path:
+    """Fig. 4 from :class:`trainers.evaluate.EvalResult` s (``forces`` in N)."""
+    tasks = _tasks(r.task for r in results)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        by_controller: dict[str, list[np.ndarray]] = defaultdict(list)
+        for r in results:
+            if r.task == task:
+                by_controller[r.controller].append(r.forces)
+        forces = {c: np.concatenate(f) for c, f in by_controller.items()}
+        top = max([f.max() for f in forces.values() if f.size] + [1.0])
+        bins = np.linspace(0.0, top, 21)
+        for controller, f in sorted(forces.items()):
+            label = f"{LABELS.get(controller, controller)} ({f.size} collisions)"
+            ax.hist(f, bins=bins, alpha=0.6, color=COLORS.get(controller), label=label)
+        ax.set_title(LABELS.get(task, task))
+        ax.set_xlabel("collision force (N)")
+        ax.set_ylabel("colliding agent steps")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _mean_std(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and std over seeds on the first curve's frames (others interpolated; a seed without data is skipped)."""
+    curves = [c for c in curves if c[0].size]
+    grid = max((c[0] for c in curves), key=len)
+    values = np.stack([np.interp(grid, steps, v) for steps, v in curves])
+    return grid, values.mean(0), values.std(0)
+
+
+def plot_training_curves(runs, path: Path) -> Path:
+    """Fig. 5 from ``runs``: ``(task, controller, seed, run_dir)`` tuples (one per seed)."""
+    tasks = _tasks(task for task, *_ in runs)
+    fig, axes = plt.subplots(len(CURVES), len(tasks), figsize=(4.5 * len(tasks), 2.8 * len(CURVES)), squeeze=False, sharex="col")
+    for col, task in enumerate(tasks):
+        controllers = sorted({c for t, c, *_ in runs if t == task})
+        for row, (name, label) in enumerate(CURVES):
+            ax = axes[row][col]
+            for controller in controllers:
+                dirs = [d for t, c, _, d in runs if t == task and c == controller]
+                curves = [read_scalar(d, name) for d in dirs]
+                if not any(c[0].size for c in curves):
+                    continue
+                frames, mean, std = _mean_std(curves)
+                n = sum(c[0].size > 0 for c in curves)
+                marker = "o" if frames.size < 30 else None  # short runs: a line of 1-2 points is invisible
+                ax.plot(
+                    frames, mean, color=COLORS.get(controller), marker=marker, label=f"{LABELS.get(controller, controller)} ({n} seeds)"
+                )
+                ax.fill_between(frames, mean - std, mean + std, color=COLORS.get(controller), alpha=0.25)
+            ax.set_ylabel(label)
+            if row == 0:
+                ax.set_title(LABELS.get(task, task))
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=8)
+            if row == len(CURVES) - 1:
+                ax.set_xlabel("agent frames")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

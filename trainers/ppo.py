@@ -1,0 +1,314 @@
+"""PPO training of a VICES / RMP-VICES agent with TorchRL (``rmp-vices train``).
+
+The loop follows TorchRL's MuJoCo PPO recipe (pytorch/rl, sota-implementations/ppo/ppo_mujoco.py; the
+numbers are in ``configs/train.yaml``): a ``Collector`` gathers ``frames_per_batch`` agent steps
+(``[N, frames_per_batch / N]``); for each of ``ppo_epochs`` epochs ``GAE`` recomputes advantages with the
+current critic and the batch is cut into shuffled mini-batches (a fresh ``torch.randperm`` per epoch, as the
+recipe's ``SamplerWithoutReplacement``) for ``ClipPPOLoss``; the learning rate decays linearly over all updates.
+One Adam holds actor and critic (they share no parameter, so this is the recipe's two Adams).
+
+**Segments and exact resume.** Training runs in *segments* of ``checkpoint.every`` batches.  Each
+segment builds a fresh env (seeded from ``(seed, segment)``, reset), loads the observation-normalisation
+statistics carried over from the previous segment, and runs a fresh ``Collector`` for the segment's
+batches; a checkpoint is written at the end of every segment (model, optimiser, normalisation
+statistics, RNG states, counters).  A resumed run starts at the next segment exactly like the
+uninterrupted run does — same env seed, same reset, same RNG states — so both end with identical
+parameters (``tests/test_trainer.py``).  The price: episodes are cut at segment boundaries (bootstrapped
+by GAE, not marked done); with the defaults (64 envs, 4096 frames per batch, every 16 batches) a segment
+is 1024 agent steps per env, exactly one episode, so nothing is cut.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+from trainers.checkpoint import LAST, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from trainers.config import ConfigError, run_dir, total_batches, validate_train_config
+from trainers.environment import make_env, obs_norm
+from trainers.logs import make_logger, truncate_csv_logs
+from trainers.metrics import batch_metrics
+from trainers.models import make_actor, make_critic
+
+#: Config fields a resumed run may change (budget and bookkeeping); any other difference is an error.
+RESUMABLE_CHANGES = ("collector.batches", "collector.total_frames", "logger", "resume", "output_dir", "run_dir", "checkpoint.keep")
+#: Keys the PPO update reads from a collected batch (the rest — robot state, scene — is dropped early).
+PPO_KEYS = (
+    "observation",
+    "action",
+    "action_log_prob",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+)
+
+
+def segment_seed(seed: int, segment: int) -> int:
+    """Env seed of training segment ``segment`` of run ``seed`` (independent streams per segment)."""
+    return int(np.random.SeedSequence([int(seed), int(segment)]).generate_state(1)[0])
+
+
+@dataclass
+class TrainState:
+    """Progress counters of a run (checkpointed)."""
+
+    batch: int = 0  # batches done
+    frames: int = 0  # agent frames collected (the logger's step)
+    updates: int = 0  # optimiser steps (drives the learning-rate decay)
+    history: list[dict[str, float]] = field(default_factory=list)  # metrics of the batches run in this process
+
+
+class PPOTrainer:
+    """Actor, critic, loss and optimiser of a config, and the segment loop; see the module docstring.
+
+    Args:
+        cfg: a composed ``configs/train.yaml`` (validated here).
+        directory: the run directory (default :func:`trainers.config.run_dir`); checkpoints go to
+            ``{directory}/checkpoints``, logs to ``{directory}/logs``.
+    """
+
+    def __init__(self, cfg: DictConfig, directory: str | Path | None = None) -> None:
+        validate_train_config(cfg)
+        self.cfg = cfg
+        self.dir = Path(directory) if directory is not None else run_dir(cfg)
+        self.batches = total_batches(cfg)
+        self.frames_per_batch = int(cfg.collector.frames_per_batch)
+        self.num_minibatches = self.frames_per_batch // int(cfg.loss.mini_batch_size)
+        self.total_updates = self.batches * int(cfg.loss.ppo_epochs) * self.num_minibatches
+
+        if cfg.torch_threads is not None:  # see configs/train.yaml: 1 avoids OpenMP stalls on a shared machine
+            torch.set_num_threads(int(cfg.torch_threads))
+        torch.manual_seed(int(cfg.seed))  # network init; later draws follow the checkpointed RNG state
+        np.random.seed(int(cfg.seed) % 2**32)  # noqa: NPY002 -- for libraries that draw from the global numpy RNG
+        spec_env = make_env(cfg, num_envs=1, seed=0, episode_steps=1)  # specs only
+        obs_size = spec_env.observation_spec["observation"].shape[-1]
+        self.actor = make_actor(obs_size, spec_env.full_action_spec_unbatched, cfg.model)
+        self.critic = make_critic(obs_size, cfg.model)
+        spec_env.close()
+        self.advantage = GAE(gamma=float(cfg.loss.gamma), lmbda=float(cfg.loss.gae_lambda), value_network=self.critic, average_gae=False)
+        self.loss = ClipPPOLoss(
+            self.actor,
+            self.critic,
+            clip_epsilon=float(cfg.loss.clip_epsilon),
+            # an entropy coefficient of 0 (recipe) makes the TanhNormal's Monte-Carlo entropy estimate wasted work
+            entropy_bonus=float(cfg.loss.entropy_coef) > 0,
+            entropy_coeff=float(cfg.loss.entropy_coef),
+            critic_coeff=float(cfg.loss.critic_coef),
+            loss_critic_type=str(cfg.loss.loss_critic_type),
+            normalize_advantage=bool(cfg.loss.normalize_advantage),
+        )
+        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        self.optim = torch.optim.Adam(params, lr=float(cfg.optim.lr), eps=float(cfg.optim.eps), weight_decay=float(cfg.optim.weight_decay))
+        self.obs_norm_state: dict[str, Any] | None = None
+        self.state = TrainState()
+        self.logger = None
+        self._last_reward = math.nan  # latest finished episode's return, for the progress bar
+
+    # ---- state -----------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything :meth:`load_state_dict` needs to continue exactly (see trainers/checkpoint.py)."""
+        return {
+            "cfg": OmegaConf.to_container(self.cfg, resolve=True),
+            "batch": self.state.batch,
+            "frames": self.state.frames,
+            "updates": self.state.updates,
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "optim": self.optim.state_dict(),
+            "obs_norm": self.obs_norm_state,
+            "rng": rng_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from a checkpoint of a run with the same config (up to :data:`RESUMABLE_CHANGES`)."""
+        check_resumable(OmegaConf.create(state["cfg"]), self.cfg)
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.optim.load_state_dict(state["optim"])
+        self.obs_norm_state = state["obs_norm"]
+        self.state = TrainState(batch=int(state["batch"]), frames=int(state["frames"]), updates=int(state["updates"]))
+        set_rng_state(state["rng"])
+
+    def maybe_resume(self) -> bool:
+        """Load ``{dir}/checkpoints/last.pt`` according to ``cfg.resume``; True if a checkpoint was loaded."""
+        path = self.dir / "checkpoints" / LAST
+        if self.cfg.resume == "never" or (self.cfg.resume == "auto" and not path.is_file()):
+            return False
+        self.load_state_dict(load_checkpoint(path))
+        return True
+
+    # ---- PPO -------------------------------------------------------------------------------------
+    def compute_advantage(self, data: TensorDictBase) -> TensorDictBase:
+        """Write ``"advantage"`` and ``"value_target"`` ``[N, T, 1]`` into ``data [N, T]`` (GAE, current critic)."""
+        with torch.no_grad():
+            return self.advantage(data)
+
+    def update(self, data: TensorDictBase) -> dict[str, float]:
+        """``ppo_epochs`` epochs of clipped-PPO mini-batch updates on one batch ``[N, T]``; mean losses."""
+        cfg = self.cfg
+        data = data.select(*PPO_KEYS)
+        sums: dict[str, float] = {}
+        count = 0
+        alpha = 1.0
+        mini = int(cfg.loss.mini_batch_size)
+        for _ in range(int(cfg.loss.ppo_epochs)):
+            flat = self.compute_advantage(data).reshape(-1)
+            # shuffled mini-batches without replacement, a fresh permutation per epoch: what the recipe's
+            # TensorDictReplayBuffer + SamplerWithoutReplacement yields, without the buffer's hidden state
+            for index in torch.randperm(flat.numel()).split(mini):
+                minibatch = flat[index]
+                if cfg.optim.anneal_lr:  # recipe: linear decay to 0 over all updates of the run
+                    alpha = 1.0 - self.state.updates / self.total_updates
+                    for group in self.optim.param_groups:
+                        group["lr"] = float(cfg.optim.lr) * alpha
+                if cfg.loss.anneal_clip_epsilon:
+                    self.loss.clip_epsilon.copy_(float(cfg.loss.clip_epsilon) * alpha)
+                losses = self.loss(minibatch)
+                total = losses["loss_objective"] + losses["loss_critic"]
+                if "loss_entropy" in losses.keys():
+                    total = total + losses["loss_entropy"]
+                self.optim.zero_grad(set_to_none=True)
+                total.backward()
+                if cfg.optim.max_grad_norm is not None:
+                    torch.nn.utils.clip_grad_norm_(self.loss.parameters(), float(cfg.optim.max_grad_norm))
+                self.optim.step()
+                self.state.updates += 1
+                count += 1
+                for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction", "kl_approx"):
+                    if key in losses.keys():
+                        sums[key] = sums.get(key, 0.0) + losses[key].detach().float().mean().item()
+        out = {key: value / count for key, value in sums.items()}
+        out["lr"] = self.optim.param_groups[0]["lr"]
+        return out
+
+    # ---- the loop --------------------------------------------------------------------------------
+    def _log(self, metrics: dict[str, float]) -> None:
+        if self.logger is not None:
+            for key, value in metrics.items():
+                self.logger.log_scalar(f"train/{key}", value, step=self.state.frames)
+
+    def train(self, on_batch: Callable[[int, dict[str, float]], None] | None = None) -> TrainState:
+        """Run (or continue) training to ``total_batches(cfg)``; returns the counters and this process's metrics.
+
+        ``on_batch(batch_index, metrics)`` is called after each batch's update and logging (a test uses it
+        to kill a run mid-segment).
+        """
+        cfg = self.cfg
+        self.dir.mkdir(parents=True, exist_ok=True)
+        resumed = self.maybe_resume()
+        if resumed:
+            truncate_csv_logs(self.dir, self.state.frames)  # drop rows a killed run logged after the checkpoint
+        else:
+            OmegaConf.save(cfg, self.dir / "config.yaml")
+        self.logger = make_logger(cfg.logger.backend, self.dir)
+        every = int(cfg.checkpoint.every)
+        bar = _progress(cfg, self.batches * self.frames_per_batch, self.state.frames)
+        try:
+            while self.state.batch < self.batches:
+                segment = self.state.batch // every
+                n = min((segment + 1) * every, self.batches) - self.state.batch
+                self._run_segment(segment, n, bar, on_batch)
+                save_checkpoint(self.state_dict(), self.dir / "checkpoints", int(cfg.checkpoint.keep))
+        finally:
+            if bar is not None:
+                bar.close()
+        return self.state
+
+    def _run_segment(self, segment: int, n_batches: int, bar, on_batch) -> None:
+        cfg = self.cfg
+        env = make_env(cfg, num_envs=int(cfg.env.num_envs), seed=segment_seed(int(cfg.seed), segment))
+        norm = obs_norm(env)
+        if self.obs_norm_state is not None:
+            norm.load_state_dict(self.obs_norm_state)
+        collector = Collector(
+            env,
+            self.actor,
+            frames_per_batch=self.frames_per_batch,
+            total_frames=n_batches * self.frames_per_batch,
+            auto_register_policy_transforms=False,
+        )
+        try:
+            start = time.perf_counter()
+            for data in collector:
+                collect_s = time.perf_counter() - start
+                metrics = batch_metrics(data)
+                start = time.perf_counter()
+                losses = self.update(data)
+                optim_s = time.perf_counter() - start
+                self.state.batch += 1
+                self.state.frames += data.numel()
+                metrics.update(losses)
+                metrics.update(
+                    collection_s=collect_s,
+                    optimisation_s=optim_s,
+                    collection_frames_per_s=data.numel() / max(collect_s, 1e-9),
+                )
+                self._log(metrics)
+                self.state.history.append(metrics)
+                self._last_reward = metrics.get("reward", self._last_reward)
+                if bar is not None:
+                    bar.update(data.numel())
+                    bar.set_postfix(_postfix(metrics, self._last_reward), refresh=False)
+                if on_batch is not None:
+                    on_batch(self.state.batch, metrics)
+                start = time.perf_counter()
+        finally:
+            collector.shutdown()
+        self.obs_norm_state = norm.state_dict()
+
+
+def _progress(cfg: DictConfig, total: int, initial: int):
+    if not cfg.logger.progress:
+        return None
+    from tqdm import tqdm
+
+    name = f"{cfg.task.name}/{cfg.controller.name}/seed{cfg.seed}"
+    return tqdm(total=total, initial=initial, desc=name, unit="frame", dynamic_ncols=True)
+
+
+def _postfix(metrics: dict[str, float], reward: float) -> dict[str, str]:
+    """Progress-bar fields: the latest episode return, this batch's mean step reward and safety events."""
+    return {
+        "reward": f"{reward:.1f}",
+        "step_r": f"{metrics['step_reward']:.2f}",
+        "collisions": f"{metrics['collisions']:.0f}",
+        "joint_limits": f"{metrics['joint_limits']:.0f}",
+    }
+
+
+def check_resumable(saved: DictConfig, current: DictConfig) -> None:
+    """Raise :class:`ConfigError` naming the first field (outside :data:`RESUMABLE_CHANGES`) that differs."""
+    a = OmegaConf.to_container(saved, resolve=True)
+    b = OmegaConf.to_container(current, resolve=True)
+
+    def walk(x: Any, y: Any, path: str) -> None:
+        if path and any(path == p or path.startswith(p + ".") for p in RESUMABLE_CHANGES):
+            return
+        if isinstance(x, dict) and isinstance(y, dict):
+            for key in sorted(set(x) | set(y)):
+                walk(x.get(key), y.get(key), f"{path}.{key}" if path else str(key))
+        elif x != y:
+            hint = "use resume=never or another run_dir"
+            raise ConfigError(f"cannot resume: '{path}' is {y!r} but the checkpoint was trained with {x!r} ({hint})")
+
+    walk(a, b, "")
+
+
+def train(cfg: DictConfig, directory: str | Path | None = None, **kwargs: Any) -> PPOTrainer:
+    """Build a :class:`PPOTrainer` for ``cfg`` and train it; returns the trainer."""
+    trainer = PPOTrainer(cfg, directory)
+    trainer.train(**kwargs)
+    return trainer
