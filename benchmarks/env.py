@@ -2,13 +2,13 @@
 
 Both sides step the same N simulations (same model, same reset states, zero torque, ``substeps``
 MuJoCo steps per tick) in the same run, alternating, and the best of several repeats is kept (this
-2-core machine has noisy neighbours).  Each repeat starts from a reset and runs ``--ticks`` ticks,
-fewer than the ~80 ticks the unpowered arm takes to fall onto the floor, so neither side pays for
-contacts or resets: the difference is the env's own work (torque copy and clipping, the
+2-core machine has noisy neighbours).  Each repeat starts from a reset and runs ``--ticks`` ticks
+(default 80 ms of simulated time, half of the ~160 ms the unpowered arm takes to fall onto the
+floor), so neither side pays for contacts or resets: the difference is the env's own work (torque copy and clipping, the
 ``mj_step2``/``mj_step1`` split, the state gather, safety events, reward, tensordict outputs and
 TorchRL's ``step``).
 
-    python benchmarks/env.py [--quick] [--substeps 1] [--profile 64]
+    python benchmarks/env.py [--quick] [--substeps 5] [--profile 64]
 
 Last line: JSON with ``ticks_per_s_n{N}``, ``raw_ticks_per_s_n{N}``, ``ratio_vs_raw_mujoco_n{N}`` for each N
 (env throughput / raw MuJoCo throughput), including ``ratio_vs_raw_mujoco_n64`` and ``ticks_per_s_n64``.
@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from envs import TrajFollowEnv  # noqa: E402
+from envs.base import DEFAULT_SUBSTEPS  # noqa: E402
 
 
 def env_run(env: TrajFollowEnv, ticks: int) -> float:
@@ -85,10 +86,12 @@ def profile(n: int, ticks: int, substeps: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats (under a minute)")
-    parser.add_argument("--substeps", type=int, default=1)
-    parser.add_argument("--ticks", type=int, default=50, help="ticks per repeat (keep below ~80: the arm falls)")
+    parser.add_argument("--substeps", type=int, default=DEFAULT_SUBSTEPS, help="MuJoCo steps per tick (default: the env's, 5)")
+    parser.add_argument("--ticks", type=int, default=0, help="ticks per repeat (default: 80 ms simulated)")
     parser.add_argument("--profile", type=int, default=0, help="print a cProfile of the env at this N")
     args = parser.parse_args()
+    args.ticks = args.ticks or max(1, 40 // args.substeps)
+    torch.set_num_threads(1)  # as the trainer: intra-op threads stall on a shared 2-core machine
     sizes = [1, 8, 64, 256]
     repeats = {1: 20, 8: 15, 64: 10, 256: 5} if args.quick else {1: 60, 8: 40, 64: 25, 256: 12}
     results: dict[str, object] = {

@@ -48,6 +48,7 @@ CONTROLLERS = ("vices", "rmp_vices")
 #: joint-limit set: (0-based joint index, rad past its limit) — joint 4 at the limit, joint 6 0.3 past
 JOINT_LIMIT_TARGETS = ((3, 0.0), (5, 0.3))
 REACH_RADIUS = 0.05  # m, "goal reached" (the trajectory task's threshold)
+DOOR_STANDOFF = 0.04  # m, door target in front of the handle
 
 
 # ---------------------------------------------------------------------------------------------
@@ -82,7 +83,7 @@ class SceneSet:
         return self.min_distance < REACH_RADIUS
 
 
-def make_set(name: str, scenes: int, seed: int, steps: int, period_ms: int = 2) -> SceneSet:
+def make_set(name: str, scenes: int, seed: int, steps: int, period_ms: int = 10) -> SceneSet:
     """Scene set ``name`` for ``steps`` agent steps at a control period of ``period_ms`` (2 ms MuJoCo steps)."""
     ticks = round(50 / period_ms)
     common = {"num_envs": scenes, "seed": seed, "max_ticks": steps * ticks + 1, "substeps": period_ms // 2, "ticks_per_agent_step": ticks}
@@ -92,7 +93,9 @@ def make_set(name: str, scenes: int, seed: int, steps: int, period_ms: int = 2) 
         return SceneSet(name, env, lambda: env.via_points[rows, np.minimum(env.current, env.via_points.shape[1] - 1)])
     if name == "door":
         env = DoorEnv(eval_obstacles=True, **common)
-        return SceneSet(name, env, lambda: env.handle_position.copy())
+        # 4 cm in front of the handle along the panel's outward normal (plane slot 1): the hand comes to
+        # grasp range instead of being pressed into the grip (where contact, not the controller, moves the wrist)
+        return SceneSet(name, env, lambda: env.handle_position + DOOR_STANDOFF * env.plane_normals[:, 1])
     if name == "block":
         env = BlockEnv(eval_obstacles=True, **common)
         return SceneSet(name, env, lambda: env.block_position.copy())
@@ -188,7 +191,7 @@ def scripted_action(scene_set: SceneSet, stiffness: float) -> torch.Tensor:
     return torch.as_tensor(action, dtype=env.float_dtype)
 
 
-def run_set(scene_set: SceneSet, controller: str, steps: int, stiffness: float, record_path: int | None = None) -> dict:
+def run_set(scene_set: SceneSet, controller: str, steps: int, stiffness: float, record_path: bool = False) -> dict:
     """Run one scene set under one controller; per-scene outcome counts (each scene ends at its first event)."""
     base = scene_set.env
     env = controlled_env(base, controller)
@@ -217,8 +220,8 @@ def run_set(scene_set: SceneSet, controller: str, steps: int, stiffness: float, 
         clipped.append(float(out["controller", "clipped_fraction"][rows].mean()) if rows.any() else 0.0)
         dist = np.linalg.norm(base.arm.ee_position - scene_set.target(), axis=1)
         scene_set.min_distance[rows] = np.minimum(scene_set.min_distance[rows], dist[rows])
-        if record_path is not None:
-            path.append(base.arm.ee_position[record_path].copy())
+        if record_path:
+            path.append(base.arm.ee_position.copy())
         active &= ~out["done"].reshape(n)
         td = out.exclude("reward", "done", "terminated", "truncated")
         if not bool(active.any()):
@@ -233,7 +236,8 @@ def run_set(scene_set: SceneSet, controller: str, steps: int, stiffness: float, 
         "nan_count": nan_count,
         "clipped_fraction": float(np.mean(clipped)),
         "seconds": round(seconds, 2),
-        "path": np.array(path) if record_path is not None else None,
+        "path": np.array(path) if record_path else None,  # [steps, N, 3] (frozen after an env's episode ends)
+        "collided": collisions > 0,
     }
 
 
@@ -275,7 +279,7 @@ def main() -> None:
     parser.add_argument("--stiffness", type=float, default=0.0, help="stiffness action in [-1, 1] (0 -> 155 1/s^2)")
     parser.add_argument("--sets", default=",".join(SETS))
     parser.add_argument("--seed", type=int, default=2026)
-    parser.add_argument("--period", type=int, default=2, choices=(2, 4, 10), help="control period, ms")
+    parser.add_argument("--period", type=int, default=10, choices=(2, 4, 10), help="control period, ms (default: the env's 10 ms)")
     parser.add_argument("--png", default="docs/safety_paths.png", help="EE-path picture ('' to skip)")
     args = parser.parse_args()
     if args.quick:
@@ -289,17 +293,22 @@ def main() -> None:
         results[name] = {}
         for controller in CONTROLLERS:
             scene_set = make_set(name, args.scenes, args.seed + 101 * k, args.steps, args.period)
-            record = 0 if (name == "reach_through" and args.png) else None
+            record = name == "reach_through" and bool(args.png)
             res = run_set(scene_set, controller, args.steps, args.stiffness, record_path=record)
-            if record is not None:
+            if record:
                 paths[controller] = res["path"]
+                paths[controller + "_collided"] = res["collided"]
                 picture_set = scene_set
             res.pop("path")
+            res.pop("collided")
             results[name][controller] = res
             print(f"{name:14s} {controller:10s} " + " ".join(f"{key}={value}" for key, value in res.items()), flush=True)
-    if picture_set is not None and len(paths) == 2:
-        plot_paths(paths, picture_set, 0, args.png)
-        print(f"wrote {args.png}")
+    if picture_set is not None and "vices" in paths and "rmp_vices" in paths:
+        # the first scene where VICES collides and RMP-VICES does not (else scene 0)
+        contrast = np.flatnonzero(paths["vices_collided"] & ~paths["rmp_vices_collided"])
+        row = int(contrast[0]) if len(contrast) else 0
+        plot_paths({k: paths[k][:, row] for k in ("vices", "rmp_vices")}, picture_set, row, args.png)
+        print(f"wrote {args.png} (reach-through scene {row})")
 
     def total(controller: str, key: str) -> int:
         return sum(results[name][controller][key] for name in sets)

@@ -277,17 +277,22 @@ class VICESTransform(ControllerTransform):
         return torque
 
 
-#: Leaf settings of the default RMP-VICES tree, tuned with ``benchmarks/safety.py`` (BENCHMARKS.md,
-#: "joint-limit leaf tuning").  The published joint-limit defaults (λ 0.01, ν ≈ 0) barely act before
-#: the env's 0.1 rad event margin (14 of 16 joint-limit scenes still had an event); acting on the soft
-#: range ``[l + 0.15, u − 0.15]`` with λ = 0.1 and joint damping ν_d = 5 /s near the limits removed
-#: them without a posture pull (ν_p stays ~0, so free-space tracking is unbiased).
+#: Leaf settings of the default RMP-VICES tree, tuned with ``benchmarks/safety.py`` and
+#: ``benchmarks/control_rate.py`` (BENCHMARKS.md, "joint-limit leaf tuning").  The published
+#: joint-limit defaults (λ 0.01, σ 0.1, ν_d ≈ 0) barely act before the env's 0.1 rad event margin
+#: (14 of 16 joint-limit scenes still had an event).  The leaf now acts on the soft range
+#: ``[l + 0.15, u − 0.15]``; a velocity gate ``σ = 0.02`` rad/s raises its metric for slow approaches
+#: too (with σ = 0.1 slow creeps still reached the margin over 5 s: 17 of 24 scenes); ``ν_d = 20`` /s
+#: damps the joint near a limit; and a small rest metric ``λ = 0.03`` keeps the leaf out of the way
+#: elsewhere (λ = 0.1 with the same damping slowed ordinary reaches: 3.3 cm mean tracking error after
+#: 1.5 s instead of 0.4 cm).  Measured on 24 joint-limit scenes × 5 s: 0 events, 20 of 24 goals
+#: reached; free-space tracking 0.40 cm (8 goals, 1.5 s).
 #: The weak joint damping (``a = −2 q̇``, metric ``0.01 I``) is for the null space: without it the tree
 #: leaves the arm's self-motion undetermined and joints 1 and 3 spun up to ±13 rad/s in opposite
 #: directions while the EE held still (benchmarks/control_rate.py); with it the fastest joint stays
 #: near 1 rad/s.  VICES's null-space posture term does the same job there.
 DEFAULT_TREE_OPTIONS: dict = {
-    "joint_limit": {"margin": 0.15, "lam": 0.1, "nu_d": 5.0},
+    "joint_limit": {"margin": 0.15, "lam": 0.03, "sigma": 0.02, "nu_d": 20.0},
     "joint_damping": True,
     "damping": {"damping": 2.0, "weight": 0.01},
 }
