@@ -238,11 +238,24 @@ def run_set(scene_set: SceneSet, controller: str, steps: int, stiffness: float, 
         "seconds": round(seconds, 2),
         "path": np.array(path) if record_path else None,  # [steps, N, 3] (frozen after an env's episode ends)
         "collided": collisions > 0,
+        "contacts": [contact_names(base, i) for i in range(n)] if record_path else None,
     }
 
 
-def plot_paths(paths: dict[str, np.ndarray], scene_set: SceneSet, row: int, png: str) -> None:
-    """EE paths of both controllers in one reach-through scene, top and side views, with the sphere."""
+def contact_names(env: JacoBatchedEnv, i: int) -> list[str]:
+    """``"geom1–geom2"`` of env ``i``'s current contacts that involve the robot (after its episode ended)."""
+    d, m = env.datas[i], env.model
+    pairs = {
+        tuple(sorted((m.geom(int(c.geom1)).name, m.geom(int(c.geom2)).name)))
+        for c in d.contact[: d.ncon]
+        if env._robot_geoms[c.geom1] or env._robot_geoms[c.geom2]
+    }
+    return [f"{a}–{b}" for a, b in sorted(pairs)]
+
+
+def plot_paths(paths: dict[str, np.ndarray], scene_set: SceneSet, row: int, png: str, contacts: dict[str, list[str]], dt: float) -> None:
+    """EE paths of both controllers in one reach-through scene (top and side views, with the sphere) and the
+    EE's distance to the sphere's surface over time, the end of a collided episode marked with its contact."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -250,21 +263,44 @@ def plot_paths(paths: dict[str, np.ndarray], scene_set: SceneSet, row: int, png:
 
     center = scene_set.env.sphere_centers[row, 0]
     goal = scene_set.target()[row]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.5))
-    for ax, (i, j), label in zip(axes, [(0, 1), (0, 2)], ["top view (x–y)", "side view (x–z)"]):
-        ax.add_patch(plt.Circle((center[i], center[j]), 0.05, color="tab:red", alpha=0.35, label="sphere (r 5 cm)"))
-        for name, style in (("vices", "tab:orange"), ("rmp_vices", "tab:blue")):
+    styles = {"vices": ("tab:orange", "VICES"), "rmp_vices": ("tab:blue", "RMP-VICES")}
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.6), gridspec_kw={"width_ratios": [1, 1, 1.6]})
+    for ax, (i, j), label in zip(axes[:2], [(0, 1), (0, 2)], ["top view (x–y)", "side view (x–z)"]):
+        ax.add_patch(plt.Circle((center[i], center[j]), scene.OBSTACLE_RADIUS, color="tab:red", alpha=0.35, label="sphere (r 5 cm)"))
+        for name, (color, text) in styles.items():
             p = paths[name]
-            ax.plot(p[:, i], p[:, j], color=style, lw=2, label="VICES" if name == "vices" else "RMP-VICES")
-            ax.plot(p[-1, i], p[-1, j], "o", color=style)
+            ax.plot(p[:, i], p[:, j], color=color, lw=2, label=text)
+            ax.plot(p[-1, i], p[-1, j], "o", color=color)
         ax.plot(*paths["vices"][0, [i, j]], "ks", label="start")
         ax.plot(goal[i], goal[j], "k*", ms=12, label="goal")
-        ax.set_aspect("equal")
+        ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("xyz"[i] + " (m)")
         ax.set_ylabel("xyz"[j] + " (m)")
         ax.set_title(label)
     axes[0].legend(loc="best", fontsize=8)
-    fig.suptitle("Scripted straight-line reach through a sphere: end-effector paths")
+    ax = axes[2]
+    for name, (color, text) in styles.items():
+        p = paths[name]
+        ended = np.flatnonzero(np.any(np.diff(p, axis=0) != 0, axis=1))
+        last = int(ended[-1]) + 2 if len(ended) else len(p)
+        t = dt * np.arange(1, last + 1)
+        clearance = np.linalg.norm(p[:last] - center, axis=1) - scene.OBSTACLE_RADIUS
+        ax.plot(t, clearance, color=color, lw=2, label=text)
+        if contacts.get(name):
+            ax.annotate(
+                "episode ends: " + ", ".join(contacts[name]),
+                (t[-1], clearance[-1]),
+                xytext=(t[-1] + 0.3, clearance[-1] + 0.05),
+                fontsize=8,
+                arrowprops={"arrowstyle": "->", "color": color},
+                color=color,
+            )
+    ax.axhline(0.0, color="tab:red", lw=1)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("EE distance to the sphere surface (m)")
+    ax.set_title("clearance (the hand's own geometry extends ~8 cm behind the EE point)", fontsize=9)
+    ax.legend(loc="best", fontsize=8)
+    fig.suptitle("Scripted straight-line reach through a sphere: the same command stream under both controllers")
     fig.tight_layout()
     os.makedirs(os.path.dirname(png) or ".", exist_ok=True)
     fig.savefig(png, dpi=110)
@@ -298,16 +334,20 @@ def main() -> None:
             if record:
                 paths[controller] = res["path"]
                 paths[controller + "_collided"] = res["collided"]
+                paths[controller + "_contacts"] = res["contacts"]
                 picture_set = scene_set
             res.pop("path")
             res.pop("collided")
+            res.pop("contacts")
             results[name][controller] = res
             print(f"{name:14s} {controller:10s} " + " ".join(f"{key}={value}" for key, value in res.items()), flush=True)
     if picture_set is not None and "vices" in paths and "rmp_vices" in paths:
         # the first scene where VICES collides and RMP-VICES does not (else scene 0)
         contrast = np.flatnonzero(paths["vices_collided"] & ~paths["rmp_vices_collided"])
         row = int(contrast[0]) if len(contrast) else 0
-        plot_paths({k: paths[k][:, row] for k in ("vices", "rmp_vices")}, picture_set, row, args.png)
+        contacts = {k: paths[k + "_contacts"][row] if paths[k + "_collided"][row] else [] for k in ("vices", "rmp_vices")}
+        agent_dt = picture_set.env.ticks_per_agent_step * picture_set.env.substeps * float(picture_set.env.model.opt.timestep)
+        plot_paths({k: paths[k][:, row] for k in ("vices", "rmp_vices")}, picture_set, row, args.png, contacts, agent_dt)
         print(f"wrote {args.png} (reach-through scene {row})")
 
     def total(controller: str, key: str) -> int:
