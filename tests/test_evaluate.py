@@ -13,9 +13,10 @@ from contextlib import redirect_stdout
 import numpy as np
 import pytest
 
+from trainers import evaluate as evaluate_module
 from trainers.cli import main
 from trainers.config import ConfigError, compose_config
-from trainers.evaluate import EvalResult, evaluate_checkpoint, run_evaluation, table_rows, validate_eval_config
+from trainers.evaluate import EvalResult, cached_evaluate_checkpoint, evaluate_checkpoint, run_evaluation, table_rows, validate_eval_config
 from trainers.plots import _mean_std
 
 TINY = ["env.num_envs=2", "env.episode_steps=6", "env.ticks=2", "collector.frames_per_batch=8", "collector.batches=2"]
@@ -80,6 +81,25 @@ def test_same_scenes_for_every_controller_and_any_num_envs(results_dir):
     assert np.all(np.abs(a.sphere_centers) < 2.0)  # placed in the workspace, not parked
     # deterministic policy: the same checkpoint and scenes give the same episodes, whatever the batch
     np.testing.assert_allclose(a.rewards, c.rewards, rtol=1e-4)
+
+
+def test_cached_evaluation_is_reused_and_equal(evaluated, results_dir, monkeypatch):
+    """--all wrote a result cache per run; a second call with the same settings reads it back (the fresh
+    evaluation is not run again) and gives the same arrays; other settings evaluate afresh."""
+    run = results_dir / "traj" / "vices" / "seed0"
+    assert list((run / "evaluation").glob("result_*.npz")), "the --all fixture should have cached its results"
+    fresh = evaluate_checkpoint(run, episodes=5, episode_steps=4, num_envs=2, seed=3)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the cached result should have been used")
+
+    monkeypatch.setattr(evaluate_module, "evaluate_checkpoint", refuse)
+    cached = cached_evaluate_checkpoint(run, episodes=5, episode_steps=4, num_envs=2, seed=3)
+    for key in ("rewards", "lengths", "collisions", "joint_limits", "forces", "sphere_centers"):
+        np.testing.assert_array_equal(getattr(cached, key), getattr(fresh, key))
+    assert (cached.task, cached.controller, cached.seed, cached.frames) == (fresh.task, fresh.controller, fresh.seed, fresh.frames)
+    with pytest.raises(AssertionError, match="cached"):
+        cached_evaluate_checkpoint(run, episodes=5, episode_steps=4, num_envs=2, seed=4)  # another scene seed: not cached
 
 
 def test_table_rows_pool_seeds():

@@ -156,6 +156,47 @@ def evaluate_checkpoint(
     )
 
 
+def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps: int | None, num_envs: int, seed: int) -> EvalResult:
+    """:func:`evaluate_checkpoint`, reusing ``{run}/evaluation/result_*.npz`` written by an earlier call with the
+    same settings on the same checkpoint file (not older than it), so ``--all`` does not re-run finished runs.
+
+    ``num_envs`` is part of the key only for honesty about what ran: the outcomes do not depend on it
+    (episode ``k``'s scene depends on ``(seed, k)`` alone and the policy is deterministic).
+    """
+    path = Path(path)
+    file = path / "checkpoints" / LAST if path.is_dir() else path
+    run = _run_dir_of(path)
+    cache = run / "evaluation" / f"result_{file.stem}_s{seed}_e{episodes}_t{episode_steps or 'cfg'}_n{num_envs}.npz"
+    if cache.exists() and cache.stat().st_mtime >= file.stat().st_mtime:
+        data = np.load(cache, allow_pickle=False)
+        meta = {k: data[k].item() for k in ("task", "controller", "seed", "frames")}
+        arrays = {k: data[k] for k in ("rewards", "lengths", "collisions", "joint_limits", "forces", "sphere_centers")}
+        return EvalResult(
+            checkpoint=str(path),
+            task=str(meta["task"]),
+            controller=str(meta["controller"]),
+            seed=int(meta["seed"]),
+            frames=int(meta["frames"]),
+            **arrays,
+        )
+    result = evaluate_checkpoint(path, episodes=episodes, episode_steps=episode_steps, num_envs=num_envs, seed=seed)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(
+        cache,
+        task=np.array(result.task),
+        controller=np.array(result.controller),
+        seed=np.array(result.seed),
+        frames=np.array(result.frames),
+        rewards=result.rewards,
+        lengths=result.lengths,
+        collisions=result.collisions,
+        joint_limits=result.joint_limits,
+        forces=result.forces,
+        sphere_centers=result.sphere_centers,
+    )
+    return result
+
+
 # ---- Table I ---------------------------------------------------------------------------------------
 def table_rows(results: list[EvalResult]) -> list[dict[str, object]]:
     """Table I rows per (controller, task): episodes of all its checkpoints (seeds) pooled."""
@@ -280,7 +321,7 @@ def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
         out_dir = Path(cfg.out_dir or run / "evaluation")
     out_dir.mkdir(parents=True, exist_ok=True)
     results = [
-        evaluate_checkpoint(
+        cached_evaluate_checkpoint(
             path, episodes=int(cfg.episodes), episode_steps=cfg.episode_steps, num_envs=int(cfg.num_envs), seed=int(cfg.seed)
         )
         for path in checkpoints
