@@ -1,17 +1,17 @@
 """Agent steps per second of the trajectory env under the raw torque action, VICES and RMP-VICES.
 
 All three run through :class:`rmp_torch.transforms.AgentRateTransform` at the default control rate
-(25 ticks of 2 ms per 20 Hz agent step), in the same run, alternating per repeat, best and median of
+(the env default: 5 ticks of 10 ms per 20 Hz agent step), in the same run, alternating per repeat, best and median of
 the repeats kept (noisy 2-core machine):
 
-* ``raw`` — ``TransformedEnv(env, AgentRateTransform(25))`` with a zero joint torque held;
+* ``raw`` — ``TransformedEnv(env, AgentRateTransform(ticks))`` with a zero joint torque held;
 * ``vices`` / ``rmp_vices`` — ``controlled_env(env, kind)`` with a zero VICES action (hold the pose).
 
 Each repeat starts from a reset and runs ``--steps`` agent steps (the unpowered arm reaches the floor
-after ~80 ticks, so ``raw`` stays contact-free for 3 agent steps; episodes never end: termination is
-off).  The controllers compute in the env's float32.
+after ~0.16 s, so ``raw`` stays about contact-free for 3 agent steps; episodes never end: termination
+is off).  The controllers compute in the env's float32.
 
-    python benchmarks/controllers.py [--quick] [--sizes 1,16,64,256] [--profile 64]
+    python benchmarks/controllers.py [--quick] [--sizes 1,16,64,256] [--period 10] [--profile 64]
 
 Last line: JSON with ``agent_steps_per_s_{kind}_n{N}``, ``rmp_over_vices_n{N}`` and ``rmp_over_raw_n{N}``,
 ``vices_over_raw_n{N}`` (time ratios per agent step).
@@ -38,8 +38,16 @@ from rmp_torch.transforms import AgentRateTransform, controlled_env  # noqa: E40
 KINDS = ("raw", "vices", "rmp_vices")
 
 
-def make(kind: str, n: int, ticks: int) -> TransformedEnv:
-    base = TrajFollowEnv(num_envs=n, seed=0, terminate_on_collision=False, terminate_on_joint_limit=False)
+def make(kind: str, n: int, period_ms: int) -> TransformedEnv:
+    ticks = round(50 / period_ms)
+    base = TrajFollowEnv(
+        num_envs=n,
+        seed=0,
+        substeps=period_ms // 2,
+        ticks_per_agent_step=ticks,
+        terminate_on_collision=False,
+        terminate_on_joint_limit=False,
+    )
     if kind == "raw":
         return TransformedEnv(base, AgentRateTransform(ticks))
     return controlled_env(base, kind, ticks=ticks)
@@ -61,7 +69,7 @@ def main() -> None:
     parser.add_argument("--sizes", default="1,16,64,256")
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--ticks", type=int, default=25, help="control ticks per agent step")
+    parser.add_argument("--period", type=int, default=10, choices=(2, 4, 10), help="control period, ms (default: the env's)")
     parser.add_argument("--profile", type=int, default=0, help="cProfile RMP-VICES at this N and print the top entries")
     args = parser.parse_args()
     if args.quick:
@@ -69,7 +77,7 @@ def main() -> None:
     torch.set_num_threads(1)  # the env loop is single-threaded; intra-op threads only add wake-ups here
     sizes = [int(s) for s in args.sizes.split(",")]
     if args.profile:
-        env = make("rmp_vices", args.profile, args.ticks)
+        env = make("rmp_vices", args.profile, args.period)
         run(env, 1)
         prof = cProfile.Profile()
         prof.enable()
@@ -78,7 +86,7 @@ def main() -> None:
         pstats.Stats(prof).sort_stats("cumulative").print_stats(30)
     out: dict[str, object] = {}
     for n in sizes:
-        envs = {kind: make(kind, n, args.ticks) for kind in KINDS}
+        envs = {kind: make(kind, n, args.period) for kind in KINDS}
         for env in envs.values():
             run(env, 1)  # warm-up (first-call allocations, kinematics caches)
         samples: dict[str, list[float]] = {kind: [] for kind in KINDS}
@@ -98,7 +106,7 @@ def main() -> None:
             f"  (rmp/vices {out[f'rmp_over_vices_n{n}']}, rmp/raw {out[f'rmp_over_raw_n{n}']})",
             flush=True,
         )
-    out["ticks_per_agent_step"] = args.ticks
+    out["control_period_ms"] = args.period
     out["machine"] = platform.processor() or platform.machine()
     out["torch_threads"] = torch.get_num_threads()
     print(json.dumps(out))
