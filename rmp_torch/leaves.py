@@ -5,6 +5,11 @@ bank ``[B, K, m]``.  It returns the desired acceleration ``a [B, K, m]`` and the
 diagonal ``[B, K, m]`` (banks of scalar leaves, identity metrics) or full ``[B, K, m, m]``.  A
 leaf with GDS curvature terms also returns its natural-form force ``f [B, K, m]`` (then
 ``f ≠ M a`` in general; the tree pulls back ``f``).
+
+Learnable metrics (MATH.md §7, :mod:`rmp_torch.metric`): the attractors take an optional full SPD
+metric from the context (``metric_key``, ``[B, 3, 3]``) in place of ``w I₃``, and the collision
+dampers an optional positive scale (``scale_key``, ``[B]``) on their metric.  Both are off by default
+(``None``): the leaves then behave exactly as before.
 """
 
 from __future__ import annotations
@@ -65,6 +70,14 @@ def critical_damping(stiffness: Tensor, damping_ratio: float | Tensor = 1.0) -> 
     return 2.0 * damping_ratio * torch.where(stiffness > _STIFFNESS_FLOOR, root, below)
 
 
+def _context_metric(context: dict[str, Tensor], key: str | None, accel: Tensor) -> Tensor | None:
+    """The attractor metric ``[B, 1, 3, 3]`` from ``context[key]`` (``[B, 3, 3]``), or ``None`` when unset / absent."""
+    if key is None or key not in context:
+        return None
+    metric = context[key][:, None]
+    return metric.expand(*accel.shape, accel.shape[-1])
+
+
 def orientation_error(rotation: Tensor, goal: Tensor) -> Tensor:
     """Paper eq. 4: ``e_r = ½ Σ_i r_i × r_gi`` (= sin θ · axis of the rotation ``R → R_g``, world).
 
@@ -79,47 +92,76 @@ class ImpedanceAttractor(Leaf):
 
     Context: ``goal [B, 3]`` (m, world), ``stiffness [B, 3]`` (diagonal ``K_p``, 1/s²).
     ``K_d = 2ζ√K_p`` (critical damping at ``ζ = 1``).  ``weight`` scales the identity metric (1 in
-    the paper).
+    the paper).  With ``metric_key`` set and present in the context, the metric is that entry
+    (``[B, 3, 3]``, SPD, world axes; ``weight`` is then not used) and the tree pulls back ``f = M a``;
+    the acceleration does not change.  ``metric_key`` is optional context (absent: ``w I₃``).
     """
 
     def __init__(
-        self, goal_key: str = "goal_position", stiffness_key: str = "stiffness_position", damping_ratio: float = 1.0, weight: float = 1.0
+        self,
+        goal_key: str = "goal_position",
+        stiffness_key: str = "stiffness_position",
+        damping_ratio: float = 1.0,
+        weight: float = 1.0,
+        metric_key: str | None = None,
     ) -> None:
         super().__init__()
         self.goal_key, self.stiffness_key = goal_key, stiffness_key
         self.damping_ratio, self.weight = damping_ratio, weight
+        self.metric_key = metric_key
 
     def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
-        return {self.goal_key: (3,), self.stiffness_key: (3,)}
+        spec: dict[str, tuple[int | str | None, ...]] = {self.goal_key: (3,), self.stiffness_key: (3,)}
+        if self.metric_key is not None:
+            spec[self.metric_key] = (3, 3)
+        return spec
+
+    def optional_context(self) -> set[str]:
+        return set() if self.metric_key is None else {self.metric_key}
 
     def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
         goal = context[self.goal_key][:, None, :]
         kp = context[self.stiffness_key][:, None, :]
         accel = kp * (goal - state.x) - critical_damping(kp, self.damping_ratio) * state.xd
-        return LeafOutput(accel, torch.full_like(accel, self.weight))
+        metric = _context_metric(context, self.metric_key, accel)
+        return LeafOutput(accel, torch.full_like(accel, self.weight) if metric is None else metric)
 
 
 class OrientationAttractor(Leaf):
     """Orientation impedance on SO(3), paper eq. 4–5: ``a = K_p e_r(R, R_g) − K_d ω``, ``M = w I₃``.
 
-    Context: ``goal [B, 3, 3]`` (rotation matrix, world), ``stiffness [B, 3]`` (1/s²).
+    Context: ``goal [B, 3, 3]`` (rotation matrix, world), ``stiffness [B, 3]`` (1/s²); optional
+    ``metric_key`` ``[B, 3, 3]`` (SPD, on the world angular velocity) as in :class:`ImpedanceAttractor`.
     """
 
     def __init__(
-        self, goal_key: str = "goal_rotation", stiffness_key: str = "stiffness_rotation", damping_ratio: float = 1.0, weight: float = 1.0
+        self,
+        goal_key: str = "goal_rotation",
+        stiffness_key: str = "stiffness_rotation",
+        damping_ratio: float = 1.0,
+        weight: float = 1.0,
+        metric_key: str | None = None,
     ) -> None:
         super().__init__()
         self.goal_key, self.stiffness_key = goal_key, stiffness_key
         self.damping_ratio, self.weight = damping_ratio, weight
+        self.metric_key = metric_key
 
     def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
-        return {self.goal_key: (3, 3), self.stiffness_key: (3,)}
+        spec: dict[str, tuple[int | str | None, ...]] = {self.goal_key: (3, 3), self.stiffness_key: (3,)}
+        if self.metric_key is not None:
+            spec[self.metric_key] = (3, 3)
+        return spec
+
+    def optional_context(self) -> set[str]:
+        return set() if self.metric_key is None else {self.metric_key}
 
     def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
         goal = context[self.goal_key][:, None]
         kp = context[self.stiffness_key][:, None, :]
         accel = kp * orientation_error(state.x, goal) - critical_damping(kp, self.damping_ratio) * state.xd
-        return LeafOutput(accel, torch.full_like(accel, self.weight))
+        metric = _context_metric(context, self.metric_key, accel)
+        return LeafOutput(accel, torch.full_like(accel, self.weight) if metric is None else metric)
 
 
 class CollisionDamper(Leaf):
@@ -138,16 +180,33 @@ class CollisionDamper(Leaf):
     With ``curvature=True`` the GDS terms of MATH.md §4 are added: ``M = m + ½ ẋ ∂m/∂ẋ`` and
     ``f = m a − ½ (∂m/∂x) ẋ²`` (for the plain metric: ``M = 2m`` while approaching and
     ``f = m a + 2 m ẋ² / x``).
+
+    ``scale_key`` (optional context ``[B]``, positive; default ``None``: no scale): a learned factor
+    ``s`` on the metric (after the cap, so the effective cap is ``s · metric_cap``) and, with
+    curvature, on both GDS terms, i.e. the leaf of metric ``s · m_b``; ``a`` is unchanged.
     """
 
     def __init__(
-        self, eta: float = 10.0, distance_floor: float = 1e-3, metric_cap: float = 1e4, cutoff: float | None = None, curvature: bool = False
+        self,
+        eta: float = 10.0,
+        distance_floor: float = 1e-3,
+        metric_cap: float = 1e4,
+        cutoff: float | None = None,
+        curvature: bool = False,
+        scale_key: str | None = None,
     ) -> None:
         super().__init__()
         if distance_floor <= 0 or metric_cap <= 0 or (cutoff is not None and cutoff <= 0):
             raise ValueError("CollisionDamper: 'distance_floor', 'metric_cap' and 'cutoff' must be positive")
         self.eta = _constant(eta)
         self.distance_floor, self.metric_cap, self.cutoff, self.curvature = distance_floor, metric_cap, cutoff, curvature
+        self.scale_key = scale_key
+
+    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
+        return {} if self.scale_key is None else {self.scale_key: ()}
+
+    def optional_context(self) -> set[str]:
+        return set() if self.scale_key is None else {self.scale_key}
 
     def metric_and_partials(self, x: Tensor, xd: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Bounded metric ``m_b`` and its partials ``∂m_b/∂x``, ``∂m_b/∂ẋ`` (closed form)."""
@@ -171,9 +230,16 @@ class CollisionDamper(Leaf):
         x, xd = state.x, state.xd
         metric, dm_dx, dm_dxd = self.metric_and_partials(x, xd)
         accel = -self.eta.to(x) * xd
-        if not self.curvature:
-            return LeafOutput(accel, metric)
-        return LeafOutput(accel, metric + 0.5 * xd * dm_dxd, metric * accel - 0.5 * dm_dx * xd**2)
+        if self.curvature:
+            metric, force = metric + 0.5 * xd * dm_dxd, metric * accel - 0.5 * dm_dx * xd**2
+        else:
+            force = None
+        if self.scale_key is not None and self.scale_key in context:
+            # a product, applied only when the key is given: without it the outputs stay bit-identical
+            scale = context[self.scale_key].reshape(-1, *([1] * (metric.dim() - 1)))
+            metric = scale * metric
+            force = None if force is None else scale * force
+        return LeafOutput(accel, metric, force)
 
 
 class JointLimit(Leaf):

@@ -12,7 +12,9 @@ Root (configuration space) →
 Context keys: ``goal_position [B,3]``, ``goal_rotation [B,3,3]``, ``stiffness_position [B,3]``,
 ``stiffness_rotation [B,3]``, ``sphere_centers [B,S,3]``, ``sphere_radii [B,S]``,
 ``sphere_mask [B,S]``, ``plane_points [B,L,3]``, ``plane_normals [B,L,3]``, ``plane_mask [B,L]``,
-optional ``base_position [B,3]``, ``base_rotation [B,3,3]``.
+optional ``base_position [B,3]``, ``base_rotation [B,3,3]``; with ``learned_metric=True`` also the
+optional ``metric_position [B,3,3]``, ``metric_rotation [B,3,3]`` (attractor metrics) and
+``collision_metric_scale [B]`` (:mod:`rmp_torch.metric`).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import torch
 
 from rmp_torch.leaves import CollisionDamper, ImpedanceAttractor, JointDamping, JointLimit, OrientationAttractor
 from rmp_torch.maps import DistanceToPlanes, DistanceToSpheres, ForwardKinematics, JointSpace, LinkOrientation, LinkPoints
+from rmp_torch.metric import COLLISION_SCALE_KEY, METRIC_POSITION_KEY, METRIC_ROTATION_KEY
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.tree import RMPTree
 
@@ -36,6 +39,7 @@ def build_rmp_vices_tree(
     collision: dict[str, Any] | None = None,
     joint_limit: dict[str, Any] | None = None,
     damping: dict[str, Any] | None = None,
+    learned_metric: bool = False,
     **tree_kwargs: Any,
 ) -> RMPTree:
     """Build the RMP-VICES tree for ``robot``.
@@ -43,14 +47,19 @@ def build_rmp_vices_tree(
     ``spheres=planes=joint_limits=False`` leaves the two attractors: the tree then reduces to
     VICES in task space (MATH.md §4).  ``collision``, ``joint_limit`` and ``damping`` are keyword
     arguments for :class:`CollisionDamper`, :class:`JointLimit` and :class:`JointDamping`;
-    ``tree_kwargs`` go to :class:`RMPTree` (resolve settings).
+    ``tree_kwargs`` go to :class:`RMPTree` (resolve settings).  ``learned_metric=True`` makes the
+    attractors read their metrics from the optional context keys ``metric_position`` /
+    ``metric_rotation`` and the collision dampers a scale from ``collision_metric_scale``
+    (MATH.md §7); absent keys leave the paper's metrics.
     """
+    metric_keys = (METRIC_POSITION_KEY, METRIC_ROTATION_KEY, COLLISION_SCALE_KEY) if learned_metric else (None, None, None)
+    collision = {"scale_key": metric_keys[2], **(collision or {})}
     tree = RMPTree(robot.dof, **tree_kwargs)
     fk = tree.add_map("fk", ForwardKinematics(robot))
     ee = fk.add_map("ee_position", LinkPoints.on_frames(robot, [robot.ee_site], torch.zeros(1, 3)))
-    ee.add_leaf("ee_attractor", ImpedanceAttractor())
+    ee.add_leaf("ee_attractor", ImpedanceAttractor(metric_key=metric_keys[0]))
     rot = fk.add_map("ee_rotation", LinkOrientation.of_frame(robot, robot.ee_site))
-    rot.add_leaf("ee_orientation", OrientationAttractor())
+    rot.add_leaf("ee_orientation", OrientationAttractor(metric_key=metric_keys[1]))
     if spheres or planes:
         cp = robot.control_points
         points = fk.add_map(
@@ -58,9 +67,9 @@ def build_rmp_vices_tree(
             LinkPoints(torch.as_tensor(cp.link_index), torch.as_tensor(cp.local_centers), torch.as_tensor(cp.radii)),
         )
         if spheres:
-            points.add_map("sphere_distances", DistanceToSpheres()).add_leaf("sphere_damper", CollisionDamper(**(collision or {})))
+            points.add_map("sphere_distances", DistanceToSpheres()).add_leaf("sphere_damper", CollisionDamper(**collision))
         if planes:
-            points.add_map("plane_distances", DistanceToPlanes()).add_leaf("plane_damper", CollisionDamper(**(collision or {})))
+            points.add_map("plane_distances", DistanceToPlanes()).add_leaf("plane_damper", CollisionDamper(**collision))
     if joint_limits or joint_damping:
         joints = tree.add_map("joints", JointSpace())
         if joint_limits:

@@ -27,6 +27,10 @@ The collected (outer) tensordicts never contain these keys: only ``("controller"
 "clipped_fraction")`` (share of joint torques clipped to the actuator limits, ``[*B, 1]``, averaged
 over the agent step's ticks) is written to the env's output.
 
+Learned metrics (MATH.md §7): ``RMPVICESTransform(learn_metric=True)`` takes a 25-D action, the VICES
+command followed by the 13 metric parameters of :mod:`rmp_torch.metric` (attractor Cholesky factors and
+a collision-metric scale, neutral at 0); the metrics are held like the goal (:data:`METRIC_KEYS`).
+
 Inside a replay buffer (a ``Compose`` that no env owns) the controller transforms are the identity
 in both directions: a buffer calls ``inv`` on ``extend`` (shared/FACTS.md) and must store the
 agent's actions, not torques.
@@ -58,6 +62,16 @@ from rmp_torch.controllers import (
     vices_torques,
 )
 from rmp_torch.kinematics import SerialKinematics
+from rmp_torch.metric import (
+    COLLISION_SCALE,
+    COLLISION_SCALE_KEY,
+    DIAGONAL_SCALE,
+    METRIC_ACTION_SIZE,
+    METRIC_POSITION_KEY,
+    METRIC_ROTATION_KEY,
+    OFF_DIAGONAL_SCALE,
+    scale_metric_action,
+)
 from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
@@ -71,6 +85,16 @@ GOAL_KEYS = (
     ("controller", "stiffness_position"),
     ("controller", "stiffness_rotation"),
 )
+#: The held metrics of ``RMPVICESTransform(learn_metric=True)`` (absent otherwise).
+METRIC_KEYS = (
+    ("controller", METRIC_POSITION_KEY),
+    ("controller", METRIC_ROTATION_KEY),
+    ("controller", COLLISION_SCALE_KEY),
+)
+#: The held joint acceleration of an inverse-dynamics controller (``trainers.structured``; absent otherwise).
+HELD_ACCELERATION_KEY = ("controller", "joint_acceleration")
+#: Optional held entries that :class:`AgentRateTransform` carries to later ticks when a controller wrote them.
+EXTRA_HELD_KEYS = (*METRIC_KEYS, HELD_ACCELERATION_KEY)
 CLIPPED_KEY = ("controller", "clipped_fraction")
 #: A caller's partial-step mask, kept by :class:`AgentRateTransform` for its later ticks.
 _CALLER_STEP_KEY = "_agent_rate_step"
@@ -103,6 +127,10 @@ class ControllerTransform(Transform):
     """
 
     invertible = True
+    #: trailing size of the agent's action
+    action_size: int = VICES_ACTION_SIZE
+    #: the held command entries written on the first tick of an agent step
+    command_keys: tuple[tuple[str, str], ...] = GOAL_KEYS
 
     def __init__(
         self,
@@ -179,12 +207,12 @@ class ControllerTransform(Transform):
         state = self._read_state(tensordict)
         out_dtype = tensordict.get((self.robot_key, "q")).dtype
         if tensordict.get(GOAL_KEYS[0], None) is not None:  # a later tick of a held agent step
-            command = {key[-1]: tensordict.get(key).to(state["q"].dtype) for key in GOAL_KEYS}
+            command = {key[-1]: tensordict.get(key).to(state["q"].dtype) for key in self.command_keys}
         else:
             action = _get(tensordict, self.action_key, type(self).__name__)
-            check_tensor(f"'{self.action_key}' (VICES action)", action, (VICES_ACTION_SIZE,))
+            check_tensor(f"'{self.action_key}' (VICES action)", action, (self.action_size,))
             command = self.command_from_action(action, state)
-            for key in GOAL_KEYS:
+            for key in self.command_keys:
                 tensordict.set(key, command[key[-1]])
         torque = self.torques(state, command)
         limits = torch.as_tensor(self.robot.torque_limits, dtype=torque.dtype, device=torque.device)
@@ -209,7 +237,7 @@ class ControllerTransform(Transform):
         action_spec[self.action_key] = Bounded(
             low=-1.0,
             high=1.0,
-            shape=(*torque_spec.shape[:-1], VICES_ACTION_SIZE),
+            shape=(*torque_spec.shape[:-1], self.action_size),
             dtype=torque_spec.dtype,
             device=torque_spec.device,
         )
@@ -301,11 +329,21 @@ DEFAULT_TREE_OPTIONS: dict = {
 class RMPVICESTransform(ControllerTransform):
     """RMP-VICES (paper §III): the RMP tree's ``q̈`` as torques ``τ = M q̈ + b``.
 
+    With ``learn_metric=True`` the agent's action is ``[*B, 25]`` in ``[−1, 1]``: the 12-D VICES command,
+    then the position-attractor Cholesky parameters (6), the orientation-attractor ones (6) and the
+    collision-metric scale (1) of :func:`rmp_torch.metric.scale_metric_action` (bounds
+    ``metric_scales = (s_d, s_o, s_c)``).  The metrics are held over the agent step with the goal.  At
+    metric parameters 0 the metrics are the paper's (``I₃``, scale 1) and the torques equal those of
+    the fixed-metric transform (``tests/test_metric.py``).
+
     Args:
         robot: see :class:`ControllerTransform`.
         tree: an RMP tree with the context keys of :func:`rmp_torch.build_rmp_vices_tree`
-            (default: that tree with :data:`DEFAULT_TREE_OPTIONS`).
+            (default: that tree with :data:`DEFAULT_TREE_OPTIONS`, and ``learned_metric=learn_metric``).
+            With ``learn_metric`` a given tree must read the metric keys (``learned_metric=True``).
         tree_options: keyword arguments for :func:`build_rmp_vices_tree` when ``tree`` is ``None``.
+        learn_metric: take the metric parameters as part of the action (default ``False``: 12-D action).
+        metric_scales: ``(diagonal, off-diagonal, collision)`` bounds of :mod:`rmp_torch.metric`.
         kwargs: :class:`ControllerTransform` options.
     """
 
@@ -315,15 +353,37 @@ class RMPVICESTransform(ControllerTransform):
         *,
         tree: RMPTree | None = None,
         tree_options: dict | None = None,
+        learn_metric: bool = False,
+        metric_scales: tuple[float, float, float] = (DIAGONAL_SCALE, OFF_DIAGONAL_SCALE, COLLISION_SCALE),
         **kwargs: object,
     ) -> None:
         super().__init__(robot, **kwargs)
+        self.learn_metric = bool(learn_metric)
+        self.metric_scales = tuple(float(v) for v in metric_scales)
+        if self.learn_metric:
+            self.action_size = VICES_ACTION_SIZE + METRIC_ACTION_SIZE
+            self.command_keys = GOAL_KEYS + METRIC_KEYS
         if tree is None:
-            tree = build_rmp_vices_tree(self.robot, **{**DEFAULT_TREE_OPTIONS, **(tree_options or {})})
+            options = {**DEFAULT_TREE_OPTIONS, **(tree_options or {})}
+            if self.learn_metric:
+                options["learned_metric"] = True
+            tree = build_rmp_vices_tree(self.robot, **options)
+        if self.learn_metric and not {METRIC_POSITION_KEY, METRIC_ROTATION_KEY, COLLISION_SCALE_KEY} <= set(tree.context_spec()[0]):
+            # the tree would silently ignore the metric part of the action
+            raise ValueError("RMPVICESTransform(learn_metric=True) needs a tree built with build_rmp_vices_tree(..., learned_metric=True)")
         self.tree = tree
 
     def needs_obstacles(self) -> bool:
         return True
+
+    def command_from_action(self, action: Tensor, state: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The held command: the VICES part as :class:`ControllerTransform`, plus the metrics with ``learn_metric``."""
+        if not self.learn_metric:
+            return super().command_from_action(action, state)
+        command = super().command_from_action(action[..., :VICES_ACTION_SIZE], state)
+        metrics = scale_metric_action(action[..., VICES_ACTION_SIZE:].to(state["q"].dtype), *self.metric_scales)
+        command.update(metrics.as_context())
+        return command
 
     def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
         context = {**command}
@@ -351,6 +411,9 @@ class AgentRateTransform(Transform):
       on any tick.  Inside a ``ParallelEnv`` of batched envs, partial steps
       must select whole workers, so a worker keeps stepping while any of its envs runs and the ended
       envs' outputs are frozen instead.
+    * besides the action and :data:`GOAL_KEYS`, the optional :data:`EXTRA_HELD_KEYS` (learned metrics, an
+      inverse-dynamics controller's joint acceleration) are carried to the later ticks when a controller
+      wrote them on the first.
 
     Args:
         ticks: control ticks per agent step (25 ⇒ 20 Hz agent at the 2 ms control period).
@@ -384,7 +447,7 @@ class AgentRateTransform(Transform):
         if parent is None:
             raise RuntimeError("AgentRateTransform needs a parent env: use it inside a TransformedEnv")
         reward_keys, done_keys = parent.reward_keys, parent.done_keys
-        held = tensordict.select(*parent.action_keys, *GOAL_KEYS, strict=False)
+        held = tensordict.select(*parent.action_keys, *GOAL_KEYS, *EXTRA_HELD_KEYS, strict=False)
         result = next_tensordict
         done = result.get("done").reshape(result.batch_size).clone()
         caller_mask = tensordict.get(_CALLER_STEP_KEY, None)

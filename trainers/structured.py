@@ -1,0 +1,208 @@
+"""A structured PPO actor with the RMP tree inside it, so PPO's gradient reaches the learned metrics (issue 6 §2).
+
+Why: collectors run under ``torch.no_grad()`` and PPO only re-scores the stored action (shared/FACTS.md),
+so a metric computed inside an env transform (``RMPVICESTransform(learn_metric=True)``) is learned only
+as a black-box action dimension.  Here the tree moves into the policy (RMP²-style): the loss re-evaluates
+the actor on the stored states and differentiates the log-probability of the stored joint acceleration
+through the tree's resolve ``q̈ = M⁺ f`` into the metric parameters.
+
+Pipeline (one agent step)::
+
+    "observation" ─ 2×64 tanh trunk ─┬─ vices_head (12) ─ tanh ─ VICES command (MATH.md §6) ─ goal pose ─┐
+                                     └─ metric_head (13) ─ tanh ─ metrics (rmp_torch.metric) ────────────┤
+    ("robot", q, qd, ee pose, base pose), ("obstacles", …) ────────────── RMP-VICES tree (learned_metric) ┴→ loc = q̈ [*B, 7]
+    loc, scale (state-independent) → IndependentNormal → "action" = sampled q̈ (rad/s²), "action_log_prob"
+
+and in the env, :class:`InverseDynamicsTransform` turns the sampled ``q̈`` into ``τ = M_q q̈ + b`` (clipped to
+the torque limits), re-evaluated on the current state at every control tick of the agent step while
+:class:`rmp_torch.transforms.AgentRateTransform` holds ``q̈`` (its ``HELD_ACCELERATION_KEY``).
+
+Distribution choice: a diagonal **Normal over joint accelerations** with a learned state-independent std
+(``AddStateIndependentNormalScale``, initial std ``init_std`` rad/s²), not a TanhNormal: the tree's ``q̈`` is
+already bounded by the resolve's acceleration cap and the torque clip bounds what reaches the robot, the
+Normal's mean *is* the RMP-VICES acceleration (the deterministic policy is the tree's ``q̈`` exactly), and its
+log-probability and entropy are analytic.  The action spec is ``Unbounded [*B, 7]``.
+
+Differences from ``RMPVICESTransform``: the tree runs at the agent rate (once per agent step, on the state
+at its start), and during an agent step the joint acceleration, not the goal pose, is held.
+
+Initialisation: the trunk and ``vices_head`` as trainers/models.py's actor (orthogonal, zero biases);
+``metric_head`` has zero weights and biases, so the metrics start exactly at the paper's (``I₃``, scale 1).
+The tree's constants are not trained (``requires_grad=False``); the trunk, both heads and the std are.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
+from torch import Tensor, nn
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import ExplorationType
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor
+
+from rmp_torch.checks import check_tensor
+from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE, clip_torques, goal_from_command, scale_vices_action
+from rmp_torch.metric import COLLISION_SCALE, DIAGONAL_SCALE, METRIC_ACTION_SIZE, OFF_DIAGONAL_SCALE, scale_metric_action
+from rmp_torch.rmp_vices import build_rmp_vices_tree
+from rmp_torch.robots import jaco2
+from rmp_torch.robots.serial_robot import SerialRobot
+from rmp_torch.scenes import STIFFNESS_RANGE
+from rmp_torch.transforms import CLIPPED_KEY, DEFAULT_TREE_OPTIONS, HELD_ACCELERATION_KEY, VICES_ACTION_SIZE, ControllerTransform
+
+#: State entries the policy reads (besides ``"observation"``): robot state and scene, as the env writes them.
+POLICY_ROBOT_KEYS = ("q", "qd", "ee_position", "ee_rotation", "base_position", "base_rotation")
+POLICY_OBSTACLE_KEYS = ("sphere_centers", "sphere_radii", "sphere_mask", "plane_points", "plane_normals", "plane_mask")
+POLICY_IN_KEYS = ["observation", *[("robot", k) for k in POLICY_ROBOT_KEYS], *[("obstacles", k) for k in POLICY_OBSTACLE_KEYS]]
+
+
+class InverseDynamicsTransform(ControllerTransform):
+    """Env transform: the agent's joint acceleration ``"action" [*B, n]`` (rad/s²) → torques ``τ = M_q q̈ + b``.
+
+    ``M_q`` (``("robot", "mass_matrix")``) and ``b`` (``("robot", "bias")``: Coriolis, centrifugal and gravity)
+    come from the tensordict's current state; torques are clipped to the robot's limits and the clipped share
+    is reported in ``("controller", "clipped_fraction")`` as for the VICES controllers.  On the first tick of an
+    agent step ``q̈`` is written to :data:`~rmp_torch.transforms.HELD_ACCELERATION_KEY`; with
+    ``AgentRateTransform`` later ticks reuse it and recompute ``τ`` from their own state.  Put it first in the
+    ``Compose``; in a replay buffer it is the identity (:class:`ControllerTransform`).
+    """
+
+    command_keys = (HELD_ACCELERATION_KEY,)
+
+    def __init__(self, robot: SerialRobot | None = None, *, action_key: str = "action", robot_key: str = "robot") -> None:
+        super().__init__(robot, action_key=action_key, robot_key=robot_key)
+        self.action_size = self.robot.dof
+
+    def _read_state(self, tensordict: TensorDictBase) -> dict[str, Tensor]:
+        robot = tensordict.get(self.robot_key, None)
+        if robot is None or robot.get("mass_matrix", None) is None or robot.get("bias", None) is None:
+            raise KeyError(f"InverseDynamicsTransform needs ('{self.robot_key}', 'mass_matrix') and ('{self.robot_key}', 'bias')")
+        return {"mass_matrix": robot.get("mass_matrix"), "bias": robot.get("bias")}
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._in_replay_buffer():
+            return tensordict
+        state = self._read_state(tensordict)
+        qdd = tensordict.get(HELD_ACCELERATION_KEY, None)
+        if qdd is None:  # first tick of an agent step: the agent's action
+            qdd = tensordict.get(self.action_key)
+            check_tensor(f"'{self.action_key}' (joint acceleration)", qdd, (self.action_size,))
+            tensordict.set(HELD_ACCELERATION_KEY, qdd)
+        mass, bias = state["mass_matrix"], state["bias"]
+        torque = (mass @ qdd.to(mass.dtype)[..., None])[..., 0] + bias
+        limits = torch.as_tensor(self.robot.torque_limits, dtype=torque.dtype, device=torque.device)
+        clipped, fraction = clip_torques(torque, limits)
+        tensordict.set(self.action_key, clipped)
+        tensordict.set(CLIPPED_KEY, fraction[..., None].to(torque.dtype))
+        return tensordict
+
+    def transform_action_spec(self, action_spec: Composite) -> Composite:
+        torque_spec = action_spec[self.action_key]
+        action_spec[self.action_key] = Unbounded(shape=torque_spec.shape, dtype=torque_spec.dtype, device=torque_spec.device)
+        return action_spec
+
+
+def _orthogonal_(layer: nn.Linear, gain: float) -> nn.Linear:
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class StructuredRMPPolicy(nn.Module):
+    """Observation + robot state → mean joint acceleration through the RMP-VICES tree, and its std.
+
+    ``forward(observation, q, qd, ee_position, ee_rotation, base_position, base_rotation, sphere_centers,
+    sphere_radii, sphere_mask, plane_points, plane_normals, plane_mask) -> (loc, scale)``, all ``[*B, …]``
+    (shapes of the env's ``("robot", …)`` / ``("obstacles", …)`` entries, world frame, SI units);
+    ``loc [*B, n]`` is the tree's ``q̈`` (rad/s²), ``scale [*B, n]`` the std.  The dtype of the parameters
+    must match the state's (``.double()`` for a float64 env).
+
+    Args:
+        obs_size: length of ``"observation"``.
+        robot: default :func:`rmp_torch.robots.jaco2`.
+        hidden: trunk widths (paper: 2 × 64 tanh).
+        init_gain: orthogonal gain of the trunk and the VICES head.
+        init_std: initial std of the joint-acceleration Normal, rad/s².
+        scale_lb: lower bound of the std.
+        tree_options: :func:`build_rmp_vices_tree` options (default :data:`DEFAULT_TREE_OPTIONS`; the tree is
+            always built with ``learned_metric=True``).
+        metric_scales: ``(diagonal, off-diagonal, collision)`` bounds of :mod:`rmp_torch.metric`.
+    """
+
+    def __init__(
+        self,
+        obs_size: int,
+        robot: SerialRobot | None = None,
+        *,
+        hidden: Sequence[int] = (64, 64),
+        init_gain: float = 1.0,
+        init_std: float = 1.0,
+        scale_lb: float = 1e-4,
+        tree_options: dict | None = None,
+        metric_scales: tuple[float, float, float] = (DIAGONAL_SCALE, OFF_DIAGONAL_SCALE, COLLISION_SCALE),
+        position_scale: float = POSITION_SCALE,
+        rotation_scale: float = ROTATION_SCALE,
+        stiffness_range: tuple[float, float] = STIFFNESS_RANGE,
+    ) -> None:
+        super().__init__()
+        self.robot = robot if robot is not None else jaco2()
+        hidden = list(hidden)
+        self.trunk = MLP(in_features=obs_size, out_features=hidden[-1], num_cells=hidden[:-1], activation_class=nn.Tanh)
+        self.trunk.append(nn.Tanh())  # the MLP's last layer is linear; the trunk ends in a hidden (tanh) layer
+        for layer in self.trunk.modules():
+            if isinstance(layer, nn.Linear):
+                _orthogonal_(layer, init_gain)
+        self.vices_head = _orthogonal_(nn.Linear(hidden[-1], VICES_ACTION_SIZE), init_gain)
+        self.metric_head = nn.Linear(hidden[-1], METRIC_ACTION_SIZE)
+        nn.init.zeros_(self.metric_head.weight)  # metrics start exactly at the paper's
+        nn.init.zeros_(self.metric_head.bias)
+        self.std = AddStateIndependentNormalScale(self.robot.dof, scale_mapping=f"biased_softplus_{float(init_std)}", scale_lb=scale_lb)
+        self.tree = build_rmp_vices_tree(self.robot, **{**DEFAULT_TREE_OPTIONS, **(tree_options or {}), "learned_metric": True})
+        self.metric_scales = tuple(float(v) for v in metric_scales)
+        self.position_scale, self.rotation_scale, self.stiffness_range = position_scale, rotation_scale, stiffness_range
+
+    def agent_command(self, observation: Tensor) -> tuple[Tensor, Tensor]:
+        """``(vices [*B, 12], metric [*B, 13])`` in ``(−1, 1)`` (``tanh``, so the gradient never vanishes by clipping)."""
+        features = self.trunk(observation)
+        return torch.tanh(self.vices_head(features)), torch.tanh(self.metric_head(features))
+
+    def tree_context(self, vices: Tensor, metric: Tensor, state: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The tree's context from the agent's command and the state (goal pose as ``RMPVICESTransform``)."""
+        cmd = scale_vices_action(vices, self.position_scale, self.rotation_scale, self.stiffness_range)
+        goal_position, goal_rotation = goal_from_command(state["ee_position"], state["ee_rotation"], cmd)
+        context = {
+            "goal_position": goal_position,
+            "goal_rotation": goal_rotation,
+            "stiffness_position": cmd.stiffness_position,
+            "stiffness_rotation": cmd.stiffness_rotation,
+            "base_position": state["base_position"],
+            "base_rotation": state["base_rotation"],
+            **scale_metric_action(metric, *self.metric_scales).as_context(),
+        }
+        context.update({k: state[k] for k in POLICY_OBSTACLE_KEYS})
+        return context
+
+    def forward(self, observation: Tensor, *state_values: Tensor) -> tuple[Tensor, Tensor]:
+        state = dict(zip(POLICY_ROBOT_KEYS + POLICY_OBSTACLE_KEYS, state_values, strict=True))
+        vices, metric = self.agent_command(observation)
+        qdd = self.tree(state["q"], state["qd"], self.tree_context(vices, metric, state)).qdd
+        return self.std(qdd)
+
+
+def make_structured_actor(policy: StructuredRMPPolicy, action_spec: Composite) -> ProbabilisticActor:
+    """A TorchRL actor with the keys of trainers/models.py's: ``"loc"``, ``"scale"`` → ``"action"`` (``q̈``), ``"action_log_prob"``.
+
+    ``action_spec``: the env's ``full_action_spec_unbatched`` (with :class:`InverseDynamicsTransform`, an
+    ``Unbounded [n]`` joint acceleration).  Reads :data:`POLICY_IN_KEYS`, so a PPO batch must keep the
+    ``("robot", …)`` and ``("obstacles", …)`` entries of :data:`POLICY_IN_KEYS`.
+    """
+    return ProbabilisticActor(
+        TensorDictModule(policy, in_keys=list(POLICY_IN_KEYS), out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        spec=action_spec,
+        distribution_class=IndependentNormal,
+        return_log_prob=True,
+        default_interaction_type=ExplorationType.RANDOM,
+    )
