@@ -308,3 +308,20 @@ def test_one_batch_of_every_other_task(task, obs_size, tmp_path):
     metrics = state.history[0]
     assert all(math.isfinite(v) for v in metrics.values())
     assert (tmp_path / "checkpoints" / "last.pt").is_file()
+
+
+def test_metric_action_controller_trains_with_a_25_d_action(tmp_path):
+    """controller=rmp_vices_metric_action builds RMPVICESTransform(learn_metric=True): the agent acts in [-1, 1]^25
+    and a tiny run trains and checkpoints under its own run directory."""
+    from trainers.config import compose_config
+    from trainers.environment import make_env
+
+    cfg = compose_config("train", ["controller=rmp_vices_metric_action", "env.num_envs=2", "env.ticks=2"])
+    env = make_env(cfg, num_envs=2, seed=0)
+    assert env.action_spec.shape == (2, 25)
+    assert float(env.action_spec.space.low.min()) == -1.0 and float(env.action_spec.space.high.max()) == 1.0
+    env.close()
+    tiny = ["env.num_envs=2", "env.episode_steps=6", "env.ticks=2", "collector.frames_per_batch=8", "collector.batches=1"]
+    tiny += ["loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
+    assert main(["train", *tiny, "controller=rmp_vices_metric_action", f"output_dir={tmp_path}"]) == 0
+    assert (tmp_path / "traj" / "rmp_vices_metric_action" / "seed0" / "checkpoints" / "last.pt").exists()

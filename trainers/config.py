@@ -21,7 +21,9 @@ from omegaconf import DictConfig, OmegaConf
 CONFIG_DIR = Path(os.environ.get("RMP_VICES_CONFIG_DIR", Path(__file__).resolve().parents[1] / "configs"))
 #: The tasks and controllers a config may name (the config groups' files must match).
 TASKS = ("traj", "door", "block")
-CONTROLLERS = ("vices", "rmp_vices")
+CONTROLLERS = ("vices", "rmp_vices", "rmp_vices_metric_action")
+#: The transform each controller config builds (``controller.kind``; default: its name).
+CONTROLLER_KINDS = ("vices", "rmp_vices")
 ENV_CLASSES = {"traj": "TrajFollowEnv", "door": "DoorEnv", "block": "BlockEnv"}
 
 
@@ -140,7 +142,10 @@ def validate_train_config(cfg: DictConfig) -> None:
     from rmp_torch.transforms import ControllerTransform, RMPVICESTransform, VICESTransform
 
     _check_kwargs("task.env_kwargs", cfg.task.env_kwargs, [getattr(envs, cfg.task.env_class), JacoBatchedEnv.__init__])
-    transform = {"vices": VICESTransform, "rmp_vices": RMPVICESTransform}[cfg.controller.name]
+    kind = controller_kind(cfg)
+    if kind not in CONTROLLER_KINDS:
+        raise ConfigError(f"'controller.kind' must be one of {list(CONTROLLER_KINDS)}, got {kind!r}")
+    transform = {"vices": VICESTransform, "rmp_vices": RMPVICESTransform}[kind]
     _check_kwargs("controller.kwargs", cfg.controller.kwargs, [transform.__init__, ControllerTransform.__init__])
     if cfg.resume not in ("auto", "never", "always"):
         raise ConfigError(f"'resume' must be auto, never or always, got {cfg.resume!r}")
@@ -159,6 +164,11 @@ def _check_kwargs(field: str, kwargs: DictConfig, targets: Sequence[object]) -> 
             raise ConfigError(
                 f"'{field}.{key}' is not an option here (set by the trainer or unknown); options: {sorted(allowed - reserved)}"
             )
+
+
+def controller_kind(cfg: DictConfig) -> str:
+    """The transform a controller config builds: ``controller.kind``, else ``controller.name``."""
+    return str(cfg.controller.get("kind", None) or cfg.controller.name)
 
 
 def run_dir(cfg: DictConfig) -> Path:

@@ -25,6 +25,7 @@ from torchrl.envs import ClipTransform, RewardSum, StepCounter, TransformedEnv, 
 
 import envs  # noqa: E402
 from rmp_torch.transforms import controlled_env  # noqa: E402
+from trainers.config import controller_kind  # noqa: E402
 
 
 def make_env(
@@ -52,7 +53,7 @@ def make_env(
         seed=int(seed),
         **OmegaConf.to_container(cfg.task.env_kwargs, resolve=True),
     )
-    env = controlled_env(base, cfg.controller.name, ticks=ticks, **OmegaConf.to_container(cfg.controller.kwargs, resolve=True))
+    env = controlled_env(base, controller_kind(cfg), ticks=ticks, **OmegaConf.to_container(cfg.controller.kwargs, resolve=True))
     # One set of statistics for all N envs (reduce_batch_dims), so a checkpoint's statistics fit an eval env of
     # any size; torchrl calls batched containers "experimental" here, the update is the exact batched one.
     warnings.filterwarnings("ignore", message="Support of VecNormV2 for containers with non-empty batch-size")

@@ -223,7 +223,14 @@ def table_rows(results: list[EvalResult]) -> list[dict[str, object]]:
     return rows
 
 
-_NAMES = {"vices": "VICES", "rmp_vices": "RMP-VICES", "traj": "traj-follow", "door": "door-open", "block": "block-push"}
+_NAMES = {
+    "vices": "VICES",
+    "rmp_vices": "RMP-VICES",
+    "rmp_vices_metric_action": "RMP-VICES + metric action",
+    "traj": "traj-follow",
+    "door": "door-open",
+    "block": "block-push",
+}
 
 
 def write_table(rows: list[dict[str, object]], out_dir: Path) -> tuple[Path, Path]:

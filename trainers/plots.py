@@ -21,8 +21,15 @@ import numpy as np  # noqa: E402
 
 from trainers.logs import read_scalar  # noqa: E402
 
-COLORS = {"vices": "tab:red", "rmp_vices": "tab:blue"}
-LABELS = {"vices": "VICES", "rmp_vices": "RMP-VICES", "traj": "trajectory following", "door": "door opening", "block": "block pushing"}
+COLORS = {"vices": "tab:red", "rmp_vices": "tab:blue", "rmp_vices_metric_action": "tab:green"}
+LABELS = {
+    "vices": "VICES",
+    "rmp_vices": "RMP-VICES",
+    "rmp_vices_metric_action": "RMP-VICES + metric action",
+    "traj": "trajectory following",
+    "door": "door opening",
+    "block": "block pushing",
+}
 TASK_ORDER = ("traj", "door", "block")
 #: (log scalar, axis label) of the training-curve rows.
 CURVES = (
