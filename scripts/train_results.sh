@@ -6,6 +6,7 @@ set -euo pipefail
 BATCHES=${BATCHES:-40}
 run() { python -m trainers train task="$1" controller="$2" seed="$3" collector.batches="$BATCHES" logger.progress=false; }
 for controller in ${CONTROLLERS:-vices rmp_vices}; do
+  if [ "$controller" = rmp_vices_metric_action ]; then run door "$controller" 0; continue; fi  # issue 6: door, one seed so far
   for task in traj door block; do run "$task" "$controller" 0; done
   for seed in 1 2; do run traj "$controller" "$seed"; done
 done
