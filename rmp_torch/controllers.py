@@ -345,7 +345,7 @@ def ee_kinematics(
     return {k: v.reshape(*batch, *v.shape[1:]) for k, v in out.items()}
 
 
-def vices_from_state(
+def vices_terms_from_state(
     robot: SerialRobot,
     state: Mapping[str, Tensor],
     goal_position: Tensor,
@@ -353,23 +353,20 @@ def vices_from_state(
     stiffness_position: Tensor,
     stiffness_rotation: Tensor,
     posture: Tensor,
-    torque_limits: Tensor | None = None,
     kin: SerialKinematics | None = None,
     **kwargs: object,
-) -> tuple[Tensor, Tensor]:
-    """:func:`vices_torques` from an env's ``("robot", …)`` state.
+) -> VICESTerms:
+    """:func:`vices_terms` (unclipped) from an env's ``("robot", …)`` state.
 
     ``state`` needs ``q``, ``qd``, ``mass_matrix``, ``bias``, ``base_position``, ``base_rotation``;
     the EE kinematics are recomputed with :func:`ee_kinematics` (the env's ``ee_position`` /
-    ``ee_rotation`` are not read).  ``torque_limits`` defaults to ``robot.torque_limits``;
-    ``kwargs`` go to :func:`vices_torques`.
+    ``ee_rotation`` are not read).  ``kwargs`` go to :func:`vices_terms`.
     """
     q = require_key(state, "q", "vices_from_state")
     keys = ("qd", "mass_matrix", "bias", "base_position", "base_rotation")
     qd, mass, bias, base_pos, base_rot = (require_key(state, k, "vices_from_state") for k in keys)
     ee = ee_kinematics(robot, q, qd, base_pos, base_rot, kin)
-    limits = torch.as_tensor(robot.torque_limits).to(q) if torque_limits is None else torque_limits
-    return vices_torques(
+    return vices_terms(
         q,
         qd,
         mass,
@@ -385,9 +382,30 @@ def vices_from_state(
         stiffness_position,
         stiffness_rotation,
         posture,
-        limits,
         **kwargs,
     )
+
+
+def vices_from_state(
+    robot: SerialRobot,
+    state: Mapping[str, Tensor],
+    goal_position: Tensor,
+    goal_rotation: Tensor,
+    stiffness_position: Tensor,
+    stiffness_rotation: Tensor,
+    posture: Tensor,
+    torque_limits: Tensor | None = None,
+    kin: SerialKinematics | None = None,
+    **kwargs: object,
+) -> tuple[Tensor, Tensor]:
+    """:func:`vices_torques` from an env's ``("robot", …)`` state (:func:`vices_terms_from_state`, then
+    clipped to ``torque_limits``, default ``robot.torque_limits``)."""
+    terms = vices_terms_from_state(
+        robot, state, goal_position, goal_rotation, stiffness_position, stiffness_rotation, posture, kin, **kwargs
+    )
+    q = state["q"]
+    limits = torch.as_tensor(robot.torque_limits).to(q) if torque_limits is None else torque_limits
+    return clip_torques(terms.torque, limits)
 
 
 # ---------------------------------------------------------------------------------------------

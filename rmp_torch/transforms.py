@@ -56,10 +56,9 @@ from rmp_torch.controllers import (
     ROTATION_SCALE,
     SINGULAR_CUTOFF,
     clip_torques,
-    ee_kinematics,
     goal_from_command,
     scale_vices_action,
-    vices_torques,
+    vices_terms_from_state,
 )
 from rmp_torch.kinematics import SerialKinematics
 from rmp_torch.metric import (
@@ -279,30 +278,20 @@ class VICESTransform(ControllerTransform):
         self._kin = SerialKinematics(self.robot)
 
     def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
-        q, qd = state["q"], state["qd"]
-        ee = ee_kinematics(self.robot, q, qd, state["base_position"], state["base_rotation"], self._kin)
-        torque, _ = vices_torques(
-            q,
-            qd,
-            state["mass_matrix"],
-            state["bias"],
-            ee["jac_pos"],
-            ee["jac_rot"],
-            ee["ee_position"],
-            ee["ee_rotation"],
-            ee["ee_velocity"],
-            ee["ee_angular_velocity"],
+        terms = vices_terms_from_state(
+            self.robot,
+            state,
             command["goal_position"],
             command["goal_rotation"],
             command["stiffness_position"],
             command["stiffness_rotation"],
-            self.posture.to(q),
-            None,
+            self.posture.to(state["q"]),
+            self._kin,
             null_stiffness=self.null_stiffness,
             cutoff=self.cutoff,
             uncouple_pos_ori=self.uncouple_pos_ori,
         )
-        return torque
+        return terms.torque
 
 
 #: Leaf settings of the default RMP-VICES tree, tuned with ``benchmarks/safety.py`` and
