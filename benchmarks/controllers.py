@@ -5,7 +5,9 @@ All three run through :class:`rmp_torch.transforms.AgentRateTransform` at the de
 the repeats kept (noisy 2-core machine):
 
 * ``raw`` — ``TransformedEnv(env, AgentRateTransform(ticks))`` with a zero joint torque held;
-* ``vices`` / ``rmp_vices`` — ``controlled_env(env, kind)`` with a zero VICES action (hold the pose).
+* ``vices`` / ``rmp_vices`` — ``controlled_env(env, kind)`` with a zero VICES action (hold the pose);
+* ``rmp_vices_compiled`` — as ``rmp_vices`` with ``compile_tree=True`` (the trainer's default: the tree's
+  phases through ``torch.compile``; compiled once per N before timing, the compile time is reported).
 
 Each repeat starts from a reset and runs ``--steps`` agent steps (the unpowered arm reaches the floor
 after ~0.16 s, so ``raw`` stays about contact-free for 3 agent steps; episodes never end: termination
@@ -13,8 +15,9 @@ is off).  The controllers compute in the env's float32.
 
     python benchmarks/controllers.py [--quick] [--sizes 1,16,64,256] [--period 10] [--profile 64]
 
-Last line: JSON with ``agent_steps_per_s_{kind}_n{N}``, ``rmp_over_vices_n{N}`` and ``rmp_over_raw_n{N}``,
-``vices_over_raw_n{N}`` (time ratios per agent step).
+Last line: JSON with ``agent_steps_per_s_{kind}_n{N}``, ``rmp_over_vices_n{N}`` and ``rmp_over_raw_n{N}``
+(the compiled tree, as trained), ``rmp_over_vices_n{N}_eager`` / ``rmp_over_raw_n{N}_eager`` (eager tree),
+``vices_over_raw_n{N}`` (time ratios per agent step) and ``compile_s_n{N}``.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from torchrl.envs import TransformedEnv  # noqa: E402
 from envs import TrajFollowEnv  # noqa: E402
 from rmp_torch.transforms import AgentRateTransform, controlled_env  # noqa: E402
 
-KINDS = ("raw", "vices", "rmp_vices")
+KINDS = ("raw", "vices", "rmp_vices", "rmp_vices_compiled")
 
 
 def make(kind: str, n: int, period_ms: int) -> TransformedEnv:
@@ -50,6 +53,8 @@ def make(kind: str, n: int, period_ms: int) -> TransformedEnv:
     )
     if kind == "raw":
         return TransformedEnv(base, AgentRateTransform(ticks))
+    if kind == "rmp_vices_compiled":
+        return controlled_env(base, "rmp_vices", ticks=ticks, compile_tree=True)
     return controlled_env(base, kind, ticks=ticks)
 
 
@@ -87,8 +92,11 @@ def main() -> None:
     out: dict[str, object] = {}
     for n in sizes:
         envs = {kind: make(kind, n, args.period) for kind in KINDS}
-        for env in envs.values():
-            run(env, 1)  # warm-up (first-call allocations, kinematics caches)
+        for kind, env in envs.items():
+            start = time.perf_counter()
+            run(env, 1)  # warm-up (first-call allocations, kinematics caches; compiles the compiled tree)
+            if kind == "rmp_vices_compiled":
+                out[f"compile_s_n{n}"] = round(time.perf_counter() - start, 1)
         samples: dict[str, list[float]] = {kind: [] for kind in KINDS}
         for _ in range(args.repeats):
             for kind, env in envs.items():
@@ -98,12 +106,15 @@ def main() -> None:
         for kind in KINDS:
             out[f"agent_steps_per_s_{kind}_n{n}"] = round(n / best[kind], 1)
             out[f"agent_steps_per_s_{kind}_n{n}_median"] = round(n / median[kind], 1)
-        out[f"rmp_over_vices_n{n}"] = round(best["rmp_vices"] / best["vices"], 3)
-        out[f"rmp_over_raw_n{n}"] = round(best["rmp_vices"] / best["raw"], 3)
+        out[f"rmp_over_vices_n{n}"] = round(best["rmp_vices_compiled"] / best["vices"], 3)
+        out[f"rmp_over_raw_n{n}"] = round(best["rmp_vices_compiled"] / best["raw"], 3)
+        out[f"rmp_over_vices_n{n}_eager"] = round(best["rmp_vices"] / best["vices"], 3)
+        out[f"rmp_over_raw_n{n}_eager"] = round(best["rmp_vices"] / best["raw"], 3)
         out[f"vices_over_raw_n{n}"] = round(best["vices"] / best["raw"], 3)
         print(
             f"N={n:4d}  s/agent-step  raw {best['raw']:.4f}  vices {best['vices']:.4f}  rmp_vices {best['rmp_vices']:.4f}"
-            f"  (rmp/vices {out[f'rmp_over_vices_n{n}']}, rmp/raw {out[f'rmp_over_raw_n{n}']})",
+            f"  compiled {best['rmp_vices_compiled']:.4f}  (rmp/vices {out[f'rmp_over_vices_n{n}']}, rmp/raw {out[f'rmp_over_raw_n{n}']};"
+            f" eager {out[f'rmp_over_vices_n{n}_eager']}, {out[f'rmp_over_raw_n{n}_eager']})",
             flush=True,
         )
     out["control_period_ms"] = args.period

@@ -154,6 +154,10 @@ class LinkPoints(TaskMap):
         if local_points.shape[0] != link_index.shape[0]:
             raise ValueError(f"'local_points' has {local_points.shape[0]} rows but 'link_index' has {link_index.shape[0]}")
         radii = torch.zeros(link_index.shape[0], dtype=torch.float64) if radii is None else torch.as_tensor(radii, dtype=torch.float64)
+        if len(link_index) and int(link_index.min()) < 0:
+            raise ValueError(f"LinkPoints 'link_index' must be >= 0, got {link_index.tolist()}")
+        # a Python int, so the per-call check against the robot's dof needs no host sync (and traces under torch.compile)
+        self._max_link = int(link_index.max()) if len(link_index) else -1
         self.register_buffer("link_index", link_index, persistent=False)
         self.register_buffer("local_points", local_points, persistent=False)
         self.register_buffer("radii", radii, persistent=False)
@@ -169,10 +173,8 @@ class LinkPoints(TaskMap):
         return cls([robot.link_index(name) for name in frames], local, radii)
 
     def forward(self, parent: LinkFrames, context: dict[str, Tensor]) -> TaskState:
-        if not getattr(self, "_checked", False):  # once: a host sync per call would stall CUDA
-            if len(self.link_index) and not 0 <= int(self.link_index.min()) <= int(self.link_index.max()) < parent.dof:
-                raise ValueError(f"LinkPoints 'link_index' must lie in [0, {parent.dof}), got {self.link_index.tolist()}")
-            self._checked = True
+        if self._max_link >= parent.dof:
+            raise ValueError(f"LinkPoints 'link_index' must lie in [0, {parent.dof}), got {self.link_index.tolist()}")
         dtype = parent.position.dtype
         pts = points_on_links(parent, self.link_index, self.local_points.to(dtype))
         return TaskState(x=pts.position, xd=pts.velocity, J=pts.jacobian, Jdqd=pts.jdot_qdot, extras={"radius": self.radii.to(dtype)})

@@ -333,6 +333,9 @@ class RMPVICESTransform(ControllerTransform):
         tree_options: keyword arguments for :func:`build_rmp_vices_tree` when ``tree`` is ``None``.
         learn_metric: take the metric parameters as part of the action (default ``False``: 12-D action).
         metric_scales: ``(diagonal, off-diagonal, collision)`` bounds of :mod:`rmp_torch.metric`.
+        compile_tree: evaluate the tree through ``torch.compile`` (:meth:`RMPTree.compile_core`; ~2× faster
+            per control tick at N = 64 on CPU, BENCHMARKS.md; each new batch size compiles once, seconds).
+            Modifies a given ``tree`` in place.  Default ``False`` (eager: no start-up cost).
         kwargs: :class:`ControllerTransform` options.
     """
 
@@ -344,6 +347,7 @@ class RMPVICESTransform(ControllerTransform):
         tree_options: dict | None = None,
         learn_metric: bool = False,
         metric_scales: tuple[float, float, float] = (DIAGONAL_SCALE, OFF_DIAGONAL_SCALE, COLLISION_SCALE),
+        compile_tree: bool = False,
         **kwargs: object,
     ) -> None:
         super().__init__(robot, **kwargs)
@@ -360,7 +364,7 @@ class RMPVICESTransform(ControllerTransform):
         if self.learn_metric and not {METRIC_POSITION_KEY, METRIC_ROTATION_KEY, COLLISION_SCALE_KEY} <= set(tree.context_spec()[0]):
             # the tree would silently ignore the metric part of the action
             raise ValueError("RMPVICESTransform(learn_metric=True) needs a tree built with build_rmp_vices_tree(..., learned_metric=True)")
-        self.tree = tree
+        self.tree = tree.compile_core() if compile_tree else tree
 
     def needs_obstacles(self) -> bool:
         return True

@@ -16,11 +16,16 @@ Evaluation runs in four phases (each timed when ``timings`` is passed):
    the leaf returns its own natural-form force (GDS curvature); masked entries contribute
    exactly zero (their metric and force are replaced by zeros, not multiplied);
 4. resolve — regularised ``q̈ = M⁺ f`` with an acceleration cap (:mod:`rmp_torch.resolve`).
+
+Speed: at a few hundred samples one evaluation is ~2 000 small ATen ops, bound by per-op dispatch,
+not FLOPs.  :meth:`RMPTree.compile_core` runs phases 1–4 through ``torch.compile`` (input checks
+stay eager, outside the graph); ``keep=True`` and ``timings`` always use the eager path.
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 
@@ -191,6 +196,29 @@ class RMPTree(nn.Module):
         self._names: set[str] = {"root"}
         self._structure = None
         self.root = Node("root", None, self)
+        self._compiled = None  # torch.compile'd _evaluate, see compile_core
+        self._compile_kwargs: dict[str, object] = {}
+
+    def compile_core(self, enabled: bool = True, **compile_kwargs: object) -> RMPTree:
+        """Evaluate phases 1–4 with ``torch.compile(**compile_kwargs)`` (default ``dynamic=False``).
+
+        Why: the eager tree is dispatch-bound at small batches (~4.5 ms per call at B = 64 on one CPU
+        thread, ~2.3 ms compiled; BENCHMARKS.md).  Input validation runs eagerly before the graph, so
+        bad inputs still raise naming the key.  The first call at a new batch size or obstacle count
+        compiles (seconds); if compilation fails (e.g. no C++ compiler), the tree warns once and stays
+        eager.  Returns ``self``.
+        """
+        if enabled:
+            compile_kwargs.setdefault("dynamic", False)
+            self._compile_kwargs = dict(compile_kwargs)
+            self._compiled = torch.compile(self._evaluate, **compile_kwargs)
+        else:
+            self._compiled = None
+        return self
+
+    @property
+    def is_compiled(self) -> bool:
+        return self._compiled is not None
 
     # ---- building -------------------------------------------------------------------------
     def _claim(self, name: str) -> None:
@@ -198,6 +226,8 @@ class RMPTree(nn.Module):
             raise ValueError(f"RMP tree already has a node or leaf named '{name}'")
         self._names.add(name)
         self._structure = None  # node order and context spec are rebuilt on the next call
+        if self._compiled is not None:  # a new graph for the new shape of the tree
+            self.compile_core(True, **self._compile_kwargs)
 
     def _cached_structure(self) -> tuple[list[tuple[Node, Node]], tuple[dict[str, tuple[int | str | None, ...]], set[str]]]:
         """``(parent, node)`` order and context spec, computed once per tree shape (Python overhead
@@ -294,21 +324,15 @@ class RMPTree(nn.Module):
                 ``pullback_resolve``); synchronises CUDA between phases.
         """
         batch, q, qd, ctx = self._prepare(q, qd, context)
+        n = self.dof
+        if self._compiled is not None and not keep and timings is None:
+            qdd, force, metric = self._run_compiled(q, qd, ctx)
+            return RMPResult(qdd=qdd.reshape(*batch, n), force=force.reshape(*batch, n), metric=metric.reshape(*batch, n, n))
         clock = _Clock(timings, q.device)
-        states: dict[str, object] = {"root": TaskState.root(q, qd)}
-        order = self._cached_structure()[0]
-        for parent, node in order:
-            states[node.name] = node.task_map(states[parent.name], ctx)
-            clock.lap(node.task_map.stage)
-        outputs: list[tuple[str, str, LeafOutput]] = []
-        for node in [self.root] + [n for _, n in order]:
-            for name, leaf in node.leaves.items():
-                outputs.append((name, node.name, leaf(states[node.name], ctx)))
-        clock.lap("leaves")
+        states, outputs = self._push_and_leaves(q, qd, ctx, clock)
         force, metric = self._pullback(states, outputs)
         qdd = resolve(metric, force, self.eps_rel, self.eps_abs, self.max_accel)
         clock.lap("pullback_resolve")
-        n = self.dof
         result = RMPResult(qdd=qdd.reshape(*batch, n), force=force.reshape(*batch, n), metric=metric.reshape(*batch, n, n))
         if keep:
             result.states = states
@@ -317,6 +341,39 @@ class RMPTree(nn.Module):
                 f_i, m_i = pullback(states[node_name], out)
                 result.leaf_terms[name] = (f_i.reshape(*batch, n), m_i.reshape(*batch, n, n))
         return result
+
+    def _push_and_leaves(
+        self, q: Tensor, qd: Tensor, ctx: dict[str, Tensor], clock: _Clock | None = None
+    ) -> tuple[dict[str, object], list[tuple[str, str, LeafOutput]]]:
+        """Phases 1–2 on the flattened batch: every node's state and every leaf's output."""
+        states: dict[str, object] = {"root": TaskState.root(q, qd)}
+        order = self._cached_structure()[0]
+        for parent, node in order:
+            states[node.name] = node.task_map(states[parent.name], ctx)
+            if clock is not None:
+                clock.lap(node.task_map.stage)
+        outputs: list[tuple[str, str, LeafOutput]] = []
+        for node in [self.root] + [n for _, n in order]:
+            for name, leaf in node.leaves.items():
+                outputs.append((name, node.name, leaf(states[node.name], ctx)))
+        if clock is not None:
+            clock.lap("leaves")
+        return states, outputs
+
+    def _evaluate(self, q: Tensor, qd: Tensor, ctx: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        """Phases 1–4 on validated, flattened inputs: ``(q̈ [B, n], f [B, n], M [B, n, n])`` (compiled by :meth:`compile_core`)."""
+        states, outputs = self._push_and_leaves(q, qd, ctx)
+        force, metric = self._pullback(states, outputs)
+        return resolve(metric, force, self.eps_rel, self.eps_abs, self.max_accel), force, metric
+
+    def _run_compiled(self, q: Tensor, qd: Tensor, ctx: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        self._cached_structure()  # build the node order outside the graph
+        try:
+            return self._compiled(q, qd, ctx)
+        except Exception as error:  # noqa: BLE001 - any backend failure; a real input error re-raises eagerly below
+            warnings.warn(f"RMPTree: torch.compile failed ({type(error).__name__}: {error}); evaluating eagerly", stacklevel=3)
+            self._compiled = None
+            return self._evaluate(q, qd, ctx)
 
     def _pullback(self, states: dict[str, object], outputs: list[tuple[str, str, LeafOutput]]) -> tuple[Tensor, Tensor]:
         """Recursive pullback: leaves → their space, children → parents (reverse order) → root."""

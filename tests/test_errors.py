@@ -318,3 +318,14 @@ def test_invalid_leaf_and_map_construction() -> None:
     # an unlimited joint may carry any (even inverted or infinite) range
     leaf = JointLimit(torch.tensor([0.0, np.inf]), torch.tensor([1.0, -np.inf]), torch.tensor([True, False]))
     assert torch.isfinite(leaf.lower).all() and torch.isfinite(leaf.upper).all()
+
+
+def test_link_points_outside_the_chain_raise_naming_link_index(robot) -> None:
+    from rmp_torch import ForwardKinematics, LinkPoints
+
+    with pytest.raises(ValueError, match="link_index"):
+        LinkPoints([0, -1], torch.zeros(2, 3))
+    bad = RMPTree(dof=7)
+    bad.add_map("fk", ForwardKinematics(robot)).add_map("points", LinkPoints([2, 7], torch.zeros(2, 3)))
+    with pytest.raises(ValueError, match=r"link_index' must lie in \[0, 7\)"):
+        bad(torch.zeros(1, 7, dtype=DT), torch.zeros(1, 7, dtype=DT))
