@@ -111,6 +111,13 @@ def test_defaults_are_the_paper_and_the_recipe():
         (["+task.env_kwargs.max_tick=5"], "task.env_kwargs.max_tick"),  # a typo of an env option
         (["+task.env_kwargs.seed=5"], "task.env_kwargs.seed"),  # set by the trainer
         (["+controller.kwargs.null_stifness=5"], "controller.kwargs.null_stifness"),
+        # rmp_vices_metric_grad: InverseDynamicsTransform's own options, StructuredRMPPolicy's under controller.policy
+        (["controller=rmp_vices_metric_grad", "controller.kind=inverse"], "controller.kind"),
+        (["controller=rmp_vices_metric_grad", "+controller.kwargs.position_scale=0.1"], "controller.kwargs.position_scale"),
+        (["controller=rmp_vices_metric_grad", "+controller.policy.init_sdt=2"], "controller.policy.init_sdt"),
+        (["controller=rmp_vices_metric_grad", "+controller.policy.hidden=[8]"], "controller.policy.hidden"),  # model.hidden
+        (["controller=rmp_vices_metric_grad", "controller.policy.init_std=0"], "controller.policy.init_std"),
+        (["+controller.policy.init_std=1"], "controller.policy"),  # the MLP actor does not read it
     ],
 )
 def test_bad_configs_fail_naming_the_field(overrides, field, tmp_path, capsys):

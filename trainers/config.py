@@ -21,9 +21,14 @@ from omegaconf import DictConfig, OmegaConf
 CONFIG_DIR = Path(os.environ.get("RMP_VICES_CONFIG_DIR", Path(__file__).resolve().parents[1] / "configs"))
 #: The tasks and controllers a config may name (the config groups' files must match).
 TASKS = ("traj", "door", "block")
-CONTROLLERS = ("vices", "rmp_vices", "rmp_vices_metric_action")
-#: The transform each controller config builds (``controller.kind``; default: its name).
-CONTROLLER_KINDS = ("vices", "rmp_vices")
+CONTROLLERS = ("vices", "rmp_vices", "rmp_vices_metric_action", "rmp_vices_metric_grad")
+#: The transform each controller config builds (``controller.kind``; default: its name).  ``inverse_dynamics``
+#: (``trainers.structured.InverseDynamicsTransform``) takes a joint acceleration from the agent; it pairs with the
+#: structured actor (the RMP tree inside the policy), the only actor that produces one.
+INVERSE_DYNAMICS = "inverse_dynamics"
+CONTROLLER_KINDS = ("vices", "rmp_vices", INVERSE_DYNAMICS)
+#: ``StructuredRMPPolicy`` arguments the trainer sets (from the env and ``model``), not ``controller.policy``.
+POLICY_RESERVED = ("obs_size", "hidden", "init_gain", "scale_lb")
 ENV_CLASSES = {"traj": "TrajFollowEnv", "door": "DoorEnv", "block": "BlockEnv"}
 
 
@@ -139,26 +144,50 @@ def validate_train_config(cfg: DictConfig) -> None:
         raise ConfigError(f"'logger.backend' must be csv, tensorboard or none, got {cfg.logger.backend!r}")
     import envs
     from envs.base import JacoBatchedEnv
-    from rmp_torch.transforms import ControllerTransform, RMPVICESTransform, VICESTransform
 
     _check_kwargs("task.env_kwargs", cfg.task.env_kwargs, [getattr(envs, cfg.task.env_class), JacoBatchedEnv.__init__])
-    kind = controller_kind(cfg)
-    if kind not in CONTROLLER_KINDS:
-        raise ConfigError(f"'controller.kind' must be one of {list(CONTROLLER_KINDS)}, got {kind!r}")
-    transform = {"vices": VICESTransform, "rmp_vices": RMPVICESTransform}[kind]
-    _check_kwargs("controller.kwargs", cfg.controller.kwargs, [transform.__init__, ControllerTransform.__init__])
+    _validate_controller(cfg)
     if cfg.resume not in ("auto", "never", "always"):
         raise ConfigError(f"'resume' must be auto, never or always, got {cfg.resume!r}")
 
 
-def _check_kwargs(field: str, kwargs: DictConfig, targets: Sequence[object]) -> None:
-    """``kwargs`` must name parameters of one of ``targets`` (callables whose ``**kwargs`` pass down the list)."""
+def _validate_controller(cfg: DictConfig) -> None:
+    """``controller.kind`` and the options of what it builds: ``controller.kwargs`` (the env transform) and, for
+    ``inverse_dynamics``, ``controller.policy`` (the structured actor's ``StructuredRMPPolicy``)."""
+    from rmp_torch.transforms import ControllerTransform, RMPVICESTransform, VICESTransform
+
+    kind = controller_kind(cfg)
+    if kind not in CONTROLLER_KINDS:
+        raise ConfigError(f"'controller.kind' must be one of {list(CONTROLLER_KINDS)}, got {kind!r}")
+    policy = cfg.controller.get("policy", None)
+    if kind != INVERSE_DYNAMICS:
+        transform = {"vices": VICESTransform, "rmp_vices": RMPVICESTransform}[kind]
+        _check_kwargs("controller.kwargs", cfg.controller.kwargs, [transform.__init__, ControllerTransform.__init__])
+        if policy is not None:  # silently ignored otherwise: the MLP actor is configured by 'model'
+            raise ConfigError(f"'controller.policy' is only read by controller.kind={INVERSE_DYNAMICS!r} (this is {kind!r})")
+        return
+    from trainers.structured import InverseDynamicsTransform, StructuredRMPPolicy
+
+    # InverseDynamicsTransform passes only action_key / robot_key to ControllerTransform: its own signature is the list
+    _check_kwargs("controller.kwargs", cfg.controller.kwargs, [InverseDynamicsTransform.__init__])
+    if policy is not None and not isinstance(policy, DictConfig):
+        raise ConfigError(f"'controller.policy' must be a mapping of StructuredRMPPolicy options, got {policy!r}")
+    _check_kwargs("controller.policy", policy, [StructuredRMPPolicy.__init__], extra_reserved=POLICY_RESERVED)
+    if OmegaConf.select(cfg, "controller.policy.init_std") is not None:  # else StructuredRMPPolicy's default
+        _positive_float(cfg, "controller.policy.init_std")
+
+
+def _check_kwargs(field: str, kwargs: DictConfig | None, targets: Sequence[object], extra_reserved: Sequence[str] = ()) -> None:
+    """``kwargs`` must name parameters of one of ``targets`` (callables whose ``**kwargs`` pass down the list).
+
+    ``extra_reserved``: parameters the trainer sets itself, rejected like the always-reserved ones.
+    """
     import inspect
 
     allowed: set[str] = set()
     for target in targets:
         allowed |= {n for n, p in inspect.signature(target).parameters.items() if p.kind is not p.VAR_KEYWORD}
-    reserved = {"self", "num_envs", "eval_obstacles", "substeps", "max_ticks", "ticks_per_agent_step", "seed", "robot"}
+    reserved = {"self", "num_envs", "eval_obstacles", "substeps", "max_ticks", "ticks_per_agent_step", "seed", "robot", *extra_reserved}
     for key in kwargs or {}:
         if key not in allowed or key in reserved:
             raise ConfigError(

@@ -7,8 +7,14 @@
                            VecNormV2("observation"), ClipTransform(±clip),  # the MuJoCo PPO recipe's obs norm
                            RewardSum(), StepCounter()))
 
+``Controller`` is ``controller.kind``'s transform: ``VICESTransform``, ``RMPVICESTransform`` or, for
+``inverse_dynamics`` (controller ``rmp_vices_metric_grad``), ``trainers.structured.InverseDynamicsTransform``
+(the agent's action is a joint acceleration, held over the agent step by ``AgentRateTransform``).
+
 One env step is one **agent** step (``ticks`` control ticks of 2 ms · ``substeps``); ``"observation"`` is
 normalised (running mean / std, clipped), ``"episode_reward"`` is the running return of the episode.
+Only ``"observation"``: the ``("robot", …)`` and ``("obstacles", …)`` entries stay raw (SI units, world frame),
+which the structured actor's RMP tree reads.
 The normalisation statistics are state of the env: :func:`obs_norm` finds the transform so the trainer can
 checkpoint it (``state_dict``) and the evaluation can load and freeze it.
 """
@@ -25,7 +31,8 @@ from torchrl.envs import ClipTransform, RewardSum, StepCounter, TransformedEnv, 
 
 import envs  # noqa: E402
 from rmp_torch.transforms import controlled_env  # noqa: E402
-from trainers.config import controller_kind  # noqa: E402
+from trainers.config import INVERSE_DYNAMICS, controller_kind  # noqa: E402
+from trainers.structured import InverseDynamicsTransform  # noqa: E402
 
 
 def make_env(
@@ -53,7 +60,11 @@ def make_env(
         seed=int(seed),
         **OmegaConf.to_container(cfg.task.env_kwargs, resolve=True),
     )
-    env = controlled_env(base, controller_kind(cfg), ticks=ticks, **OmegaConf.to_container(cfg.controller.kwargs, resolve=True))
+    kind, kwargs = controller_kind(cfg), OmegaConf.to_container(cfg.controller.kwargs, resolve=True)
+    if kind == INVERSE_DYNAMICS:  # not one of controlled_env's names: pass the transform itself
+        env = controlled_env(base, InverseDynamicsTransform(base.robot, **kwargs), ticks=ticks)
+    else:
+        env = controlled_env(base, kind, ticks=ticks, **kwargs)
     # One set of statistics for all N envs (reduce_batch_dims), so a checkpoint's statistics fit an eval env of
     # any size; torchrl calls batched containers "experimental" here, the update is the exact batched one.
     warnings.filterwarnings("ignore", message="Support of VecNormV2 for containers with non-empty batch-size")

@@ -1,13 +1,13 @@
 """The paper's evaluation protocol (``rmp-vices evaluate``) and its Table I.
 
 For a checkpoint: ``episodes`` episodes (paper: 100) of its task in the evaluation scenes (2 random spheres of
-radius 5 cm, ``eval_obstacles=True``), with the deterministic policy (the TanhNormal's ``tanh(μ)``,
-``ExplorationType.DETERMINISTIC``) and the checkpoint's frozen observation normalisation.  Episode ``k``'s
-scene comes from the numpy stream ``SeedSequence(seed).spawn(…)[k]`` — the env's own per-env seeding
-(``envs.base.JacoBatchedEnv.set_seed``) — so it depends only on ``(seed, k)``: every controller, checkpoint
-and ``num_envs`` meets the same scenes.  Episodes run ``num_envs`` at a time; an episode ends at its first
-``done`` (a collision or joint-limit event terminates it, as in the paper) and the env then waits
-(TorchRL partial steps) until the round's last episode ends.
+radius 5 cm, ``eval_obstacles=True``), with the deterministic policy (the TanhNormal's ``tanh(μ)``, or for
+``rmp_vices_metric_grad`` the Normal's mean, the structured actor's tree ``q̈``; ``ExplorationType.DETERMINISTIC``)
+and the checkpoint's frozen observation normalisation.  Episode ``k``'s scene comes from the numpy stream
+``SeedSequence(seed).spawn(…)[k]`` — the env's own per-env seeding (``envs.base.JacoBatchedEnv.set_seed``) —
+so it depends only on ``(seed, k)``: every controller, checkpoint and ``num_envs`` meets the same scenes.
+Episodes run ``num_envs`` at a time; an episode ends at its first ``done`` (a collision or joint-limit event
+terminates it, as in the paper) and the env then waits (TorchRL partial steps) until the round's last episode ends.
 
 Outputs (``out_dir``): ``table_i.md`` / ``table_i.csv`` (per controller × task: average reward ± std over the
 episodes, collisions and joint-limit events per 100 episodes), ``episodes.csv`` (one row per episode),
@@ -31,7 +31,7 @@ from torchrl.envs import ExplorationType, set_exploration_type
 from trainers.checkpoint import LAST, load_checkpoint
 from trainers.config import ConfigError
 from trainers.environment import make_env, obs_norm
-from trainers.models import make_actor
+from trainers.models import build_actor
 from trainers.plots import plot_collision_forces, plot_training_curves
 
 #: Table I columns (CSV header).
@@ -89,7 +89,7 @@ def load_policy(state: dict) -> tuple[DictConfig, torch.nn.Module]:
     """The training config and the actor (eval mode) of a checkpoint."""
     cfg = OmegaConf.create(state["cfg"])
     spec_env = make_env(cfg, num_envs=1, seed=0, episode_steps=1)
-    actor = make_actor(spec_env.observation_spec["observation"].shape[-1], spec_env.full_action_spec_unbatched, cfg.model)
+    actor = build_actor(cfg, spec_env)  # the MLP or the structured actor, as the trainer built it
     spec_env.close()
     actor.load_state_dict(state["actor"])
     return cfg, actor.eval()
@@ -227,6 +227,7 @@ _NAMES = {
     "vices": "VICES",
     "rmp_vices": "RMP-VICES",
     "rmp_vices_metric_action": "RMP-VICES + metric action",
+    "rmp_vices_metric_grad": "RMP-VICES + metric (PPO gradient)",
     "traj": "traj-follow",
     "door": "door-open",
     "block": "block-push",

@@ -21,11 +21,12 @@ import numpy as np  # noqa: E402
 
 from trainers.logs import read_scalar  # noqa: E402
 
-COLORS = {"vices": "tab:red", "rmp_vices": "tab:blue", "rmp_vices_metric_action": "tab:green"}
+COLORS = {"vices": "tab:red", "rmp_vices": "tab:blue", "rmp_vices_metric_action": "tab:green", "rmp_vices_metric_grad": "tab:purple"}
 LABELS = {
     "vices": "VICES",
     "rmp_vices": "RMP-VICES",
     "rmp_vices_metric_action": "RMP-VICES + metric action",
+    "rmp_vices_metric_grad": "RMP-VICES + metric (PPO gradient)",
     "traj": "trajectory following",
     "door": "door opening",
     "block": "block pushing",

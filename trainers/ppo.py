@@ -40,11 +40,12 @@ from trainers.config import ConfigError, run_dir, total_batches, validate_train_
 from trainers.environment import make_env, obs_norm
 from trainers.logs import make_logger, truncate_csv_logs
 from trainers.metrics import batch_metrics
-from trainers.models import make_actor, make_critic
+from trainers.models import build_actor, make_critic
 
 #: Config fields a resumed run may change (budget and bookkeeping); any other difference is an error.
 RESUMABLE_CHANGES = ("collector.batches", "collector.total_frames", "logger", "resume", "output_dir", "run_dir", "checkpoint.keep")
-#: Keys the PPO update reads from a collected batch (the rest — robot state, scene — is dropped early).
+#: Keys the PPO update reads from a collected batch for the MLP actor (the rest — robot state, scene — is dropped
+#: early); :func:`ppo_keys` adds the actor's and critic's other inputs (the structured actor's robot state and scene).
 PPO_KEYS = (
     "observation",
     "action",
@@ -54,6 +55,23 @@ PPO_KEYS = (
     ("next", "done"),
     ("next", "terminated"),
 )
+
+NestedKey = str | tuple[str, ...]
+
+
+def ppo_keys(actor: torch.nn.Module, critic: torch.nn.Module) -> tuple[NestedKey, ...]:
+    """:data:`PPO_KEYS` plus the actor's and critic's ``in_keys`` (re-evaluated on the stored states by the loss)
+    and the critic's at ``"next"`` (GAE's bootstrap value).  For the MLP actor and critic this is :data:`PPO_KEYS`."""
+    keys: list[NestedKey] = list(PPO_KEYS)
+    for key in [*actor.in_keys, *critic.in_keys, *[("next", *_as_tuple(k)) for k in critic.in_keys]]:
+        key = key if isinstance(key, str) else tuple(key)
+        if key not in keys:
+            keys.append(key)
+    return tuple(keys)
+
+
+def _as_tuple(key: NestedKey) -> tuple[str, ...]:
+    return (key,) if isinstance(key, str) else tuple(key)
 
 
 def segment_seed(seed: int, segment: int) -> int:
@@ -95,9 +113,10 @@ class PPOTrainer:
         np.random.seed(int(cfg.seed) % 2**32)  # noqa: NPY002 -- for libraries that draw from the global numpy RNG
         spec_env = make_env(cfg, num_envs=1, seed=0, episode_steps=1)  # specs only
         obs_size = spec_env.observation_spec["observation"].shape[-1]
-        self.actor = make_actor(obs_size, spec_env.full_action_spec_unbatched, cfg.model)
+        self.actor = build_actor(cfg, spec_env)
         self.critic = make_critic(obs_size, cfg.model)
         spec_env.close()
+        self.ppo_keys = ppo_keys(self.actor, self.critic)
         self.advantage = GAE(gamma=float(cfg.loss.gamma), lmbda=float(cfg.loss.gae_lambda), value_network=self.critic, average_gae=False)
         self.loss = ClipPPOLoss(
             self.actor,
@@ -110,7 +129,9 @@ class PPOTrainer:
             loss_critic_type=str(cfg.loss.loss_critic_type),
             normalize_advantage=bool(cfg.loss.normalize_advantage),
         )
-        params = list(self.actor.parameters()) + list(self.critic.parameters())
+        # trainable parameters only: the structured actor's RMP tree holds constants as frozen parameters
+        # (for the MLP actor every parameter is trainable, so the list, and the optimiser's state, are as before)
+        params = [p for p in [*self.actor.parameters(), *self.critic.parameters()] if p.requires_grad]
         self.optim = torch.optim.Adam(params, lr=float(cfg.optim.lr), eps=float(cfg.optim.eps), weight_decay=float(cfg.optim.weight_decay))
         self.obs_norm_state: dict[str, Any] | None = None
         self.state = TrainState()
@@ -159,7 +180,7 @@ class PPOTrainer:
     def update(self, data: TensorDictBase) -> dict[str, float]:
         """``ppo_epochs`` epochs of clipped-PPO mini-batch updates on one batch ``[N, T]``; mean losses."""
         cfg = self.cfg
-        data = data.select(*PPO_KEYS)
+        data = data.select(*self.ppo_keys)
         sums: dict[str, float] = {}
         count = 0
         alpha = 1.0

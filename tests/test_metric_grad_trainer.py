@@ -1,0 +1,145 @@
+"""Trainer wiring of ``controller=rmp_vices_metric_grad`` (issue 6 §2/§3): the structured actor trained end to end.
+
+The env is ``InverseDynamicsTransform`` + ``AgentRateTransform`` (the agent's action is ``q̈``), the actor is
+``trainers.structured.make_structured_actor`` (the RMP tree inside the policy), and the PPO batch keeps the robot
+state and scene the actor reads, so the loss differentiates through the tree into the metric head.
+
+Oracles: the base env's own (unnormalised) state; the metric head's zero initialisation (it must move after one
+PPO update, which only a gradient through the tree can do); an uninterrupted run (exact resume).  Tiny budgets on
+the real door env (2 envs, 2 ticks per agent step, 8 frames per batch), as tests/test_trainer.py.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from contextlib import redirect_stdout
+
+import pytest
+import torch
+from torchrl.data import Unbounded
+
+from trainers.checkpoint import load_checkpoint
+from trainers.cli import main
+from trainers.config import compose_config
+from trainers.environment import make_env
+from trainers.evaluate import load_policy
+from trainers.logs import read_scalar
+from trainers.models import build_actor, make_critic
+from trainers.ppo import PPO_KEYS, PPOTrainer, ppo_keys
+from trainers.structured import POLICY_IN_KEYS, InverseDynamicsTransform, StructuredRMPPolicy
+
+TINY = ["task=door", "controller=rmp_vices_metric_grad", "env.num_envs=2", "env.episode_steps=4", "env.ticks=2"]
+TINY += ["collector.frames_per_batch=8", "collector.batches=2", "loss.mini_batch_size=4", "loss.ppo_epochs=2"]
+TINY += ["checkpoint.every=1", "logger.progress=false"]
+METRIC_HEAD = ("module.0.module.metric_head.weight", "module.0.module.metric_head.bias")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+class Killed(Exception):
+    pass
+
+
+def _policy(actor) -> StructuredRMPPolicy:
+    return actor.module[0].module
+
+
+def test_env_holds_raw_state_and_the_actor_is_structured():
+    """The env's controller is the inverse-dynamics transform (a 7-D ``q̈`` action); only ``"observation"`` is
+    normalised, so the tree reads the base env's raw robot state and scene."""
+    cfg = compose_config("train", TINY)
+    env = make_env(cfg, num_envs=2, seed=4)
+    assert isinstance(env.transform[0], InverseDynamicsTransform)
+    assert isinstance(env.full_action_spec_unbatched["action"], Unbounded) and env.action_spec.shape == (2, 7)
+    td = env.reset()
+    raw = env.base_env.current_state()
+    for key in POLICY_IN_KEYS[1:]:
+        assert torch.equal(td.get(key), raw.get(key)), key
+    assert not torch.allclose(td.get("observation"), raw.get("observation")), "the observation must be normalised"
+    actor = build_actor(cfg, env)
+    policy = _policy(actor)
+    assert isinstance(policy, StructuredRMPPolicy) and policy.robot is env.base_env.robot
+    assert policy.trunk[0].in_features == 18 and policy.trunk[0].out_features == 64  # door observation, model.hidden
+    assert all(float(getattr(policy.metric_head, n).detach().abs().max()) == 0 for n in ("weight", "bias"))  # the paper's metrics
+    # the loss keeps what the actor reads; for the other controllers the kept keys are unchanged
+    critic = make_critic(18, cfg.model)
+    kept = ppo_keys(actor, critic)
+    assert set(POLICY_IN_KEYS) <= set(kept) and set(PPO_KEYS) <= set(kept)
+    plain = compose_config("train", [k for k in TINY if not k.startswith("controller=")])
+    assert ppo_keys(build_actor(plain, make_env(plain, num_envs=1, seed=0, episode_steps=1)), critic) == PPO_KEYS
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """``rmp-vices train`` (2 batches, door, this controller), then ``rmp-vices evaluate`` of its checkpoint."""
+    root = tmp_path_factory.mktemp("metric_grad")
+    with redirect_stdout(io.StringIO()):
+        assert main(["train", *TINY, f"run_dir={root / 'run'}"]) == 0
+        assert main(["evaluate", f"checkpoint={root / 'run'}", "episodes=2", "num_envs=2", "seed=3", f"out_dir={root / 'eval'}"]) == 0
+    return root
+
+
+def test_one_ppo_update_moves_the_metric_head(trained):
+    state = load_checkpoint(trained / "run")
+    assert (state["batch"], state["frames"], state["updates"]) == (2, 16, 2 * 2 * 2)
+    for name in METRIC_HEAD:  # initialised at exactly 0 (test above): only PPO's gradient through the tree moves it
+        value = state["actor"][name]
+        assert bool(torch.isfinite(value).all()) and float(value.abs().max()) > 0, name
+    # every metric — position factor, orientation factor, collision scale — moved, each through its own leaf
+    bias = state["actor"][METRIC_HEAD[1]]
+    assert float(bias[:6].abs().min()) > 0 and float(bias[6:12].abs().min()) > 0 and float(bias[12].abs()) > 0
+    for name in ("loss_objective", "loss_critic", "kl_approx"):
+        _, values = read_scalar(trained / "run", f"train/{name}")
+        assert len(values) == 2 and all(math.isfinite(v) for v in values), name
+    # the evaluation rebuilt the structured actor from the checkpoint
+    cfg, actor = load_policy(state)
+    assert isinstance(_policy(actor), StructuredRMPPolicy)
+    assert torch.equal(_policy(actor).metric_head.bias, bias)
+
+
+def test_evaluate_writes_a_table_i_row(trained):
+    with (trained / "eval" / "table_i.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 1
+    row = rows[0]
+    assert (row["controller"], row["task"], row["runs"], row["episodes"]) == ("rmp_vices_metric_grad", "door", "1", "2")
+    assert math.isfinite(float(row["reward_mean"])) and float(row["reward_std"]) >= 0
+    assert "| RMP-VICES + metric (PPO gradient) | door-open |" in (trained / "eval" / "table_i.md").read_text()
+
+
+def test_resume_is_exact(tmp_path):
+    """Killed after batch 2 (its checkpoint not written), resumed from batch 1's: identical to 2 batches straight."""
+    straight = PPOTrainer(compose_config("train", [*TINY, f"run_dir={tmp_path / 'a'}"]))
+    fresh = {n: p.detach().clone() for n, p in straight.loss.named_parameters() if p.requires_grad}
+    straight.train()
+    killed = PPOTrainer(compose_config("train", [*TINY, f"run_dir={tmp_path / 'b'}"]))
+
+    def kill(batch: int, metrics: dict) -> None:
+        if batch == 2:
+            raise Killed
+
+    with pytest.raises(Killed):
+        killed.train(on_batch=kill)
+    resumed = PPOTrainer(compose_config("train", [*TINY, f"run_dir={tmp_path / 'b'}"]))
+    resumed.train()
+    assert len(resumed.state.history) == 1 and resumed.state.updates == straight.state.updates == 8
+    for module in ("actor", "critic"):
+        sa, sb = getattr(straight, module).state_dict(), getattr(resumed, module).state_dict()
+        assert sa.keys() == sb.keys()
+        assert all(torch.equal(sa[k], sb[k]) for k in sa), module
+    for name, x in straight.optim.state_dict()["state"].items():
+        for key, value in x.items():
+            assert torch.equal(value, resumed.optim.state_dict()["state"][name][key]), (name, key)
+    # every trainable parameter moved (metric head included), so the comparison is not of two initialisations
+    trained_params = dict(straight.loss.named_parameters())
+    assert len(fresh) > 0 and all(not torch.equal(trained_params[n], p) for n, p in fresh.items())
+    assert any("metric_head" in n for n in fresh)
