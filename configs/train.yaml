@@ -27,6 +27,9 @@ env:
   ticks: 5                 # control ticks per agent step: 20 Hz policy at the 10 ms control period
   substeps: 5              # MuJoCo steps (2 ms) per control tick: 10 ms, the env default chosen by
                            # benchmarks/control_rate.py (BENCHMARKS.md); VICES's 500 Hz is substeps=1, ticks=25
+  compile_tree: true       # rmp_vices / rmp_vices_metric_action: the env's RMP tree through torch.compile
+                           # (RMPVICESTransform(compile_tree=True)): ~1.4x the eager collection rate at 64 envs,
+                           # ~5-30 s to compile per env size (BENCHMARKS.md); a compile failure falls back to eager
 
 collector:
   frames_per_batch: 4096   # agent steps per PPO batch, all envs together (paper: 4096 steps per epoch)

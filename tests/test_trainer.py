@@ -21,6 +21,7 @@ from trainers.metrics import batch_metrics
 from trainers.ppo import PPOTrainer
 
 TINY = [
+    "env.compile_tree=false",  # tiny runs: compiling the tree would cost more than it saves
     "env.num_envs=2",
     "env.episode_steps=6",
     "env.ticks=2",
@@ -100,6 +101,7 @@ def test_defaults_are_the_paper_and_the_recipe():
         (["collector.batches=0"], "collector.batches"),
         (["env.ticks=-1"], "env.ticks"),
         (["env.num_envs=0"], "env.num_envs"),
+        (["env.compile_tree=3"], "env.compile_tree"),
         (["optim.lr=0"], "optim.lr"),
         (["loss.gamma=1.5"], "loss.gamma"),
         (["loss.mini_batch_size=8192"], "loss.mini_batch_size"),
@@ -329,6 +331,17 @@ def test_metric_action_controller_trains_with_a_25_d_action(tmp_path):
     assert float(env.action_spec.space.low.min()) == -1.0 and float(env.action_spec.space.high.max()) == 1.0
     env.close()
     tiny = ["env.num_envs=2", "env.episode_steps=6", "env.ticks=2", "collector.frames_per_batch=8", "collector.batches=1"]
-    tiny += ["loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
+    tiny += ["env.compile_tree=false", "loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
     assert main(["train", *tiny, "controller=rmp_vices_metric_action", f"output_dir={tmp_path}"]) == 0
     assert (tmp_path / "traj" / "rmp_vices_metric_action" / "seed0" / "checkpoints" / "last.pt").exists()
+
+
+@pytest.mark.parametrize("controller", ["rmp_vices", "rmp_vices_metric_action", "vices"])
+def test_env_compile_tree_reaches_the_rmp_transform(controller):
+    """``env.compile_tree`` (default true) compiles the RMP-VICES transforms' tree; false, or VICES, stays eager."""
+    for flag in (True, False):
+        cfg = compose_config("train", [f"controller={controller}", f"env.compile_tree={str(flag).lower()}"])
+        env = make_env(cfg, num_envs=2, seed=0)
+        tree = getattr(env.transform[0], "tree", None)
+        assert (tree is not None and tree.is_compiled) == (flag and controller != "vices")
+        env.close()

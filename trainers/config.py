@@ -103,6 +103,8 @@ def validate_train_config(cfg: DictConfig) -> None:
         _positive_int(cfg, key)
     for key in ("loss.mini_batch_size", "loss.ppo_epochs", "checkpoint.every", "checkpoint.keep"):
         _positive_int(cfg, key)
+    if not isinstance(cfg.env.get("compile_tree", False), bool):
+        raise ConfigError(f"'env.compile_tree' must be true or false, got {cfg.env.compile_tree!r}")
     num_envs, fpb = cfg.env.num_envs, cfg.collector.frames_per_batch
     if fpb % num_envs:
         raise ConfigError(f"'collector.frames_per_batch' ({fpb}) must be a multiple of 'env.num_envs' ({num_envs})")

@@ -64,6 +64,8 @@ def make_env(
     if kind == INVERSE_DYNAMICS:  # not one of controlled_env's names: pass the transform itself
         env = controlled_env(base, InverseDynamicsTransform(base.robot, **kwargs), ticks=ticks)
     else:
+        if kind == "rmp_vices" and cfg.env.get("compile_tree", False):  # old configs have no such key: eager
+            kwargs.setdefault("compile_tree", True)
         env = controlled_env(base, kind, ticks=ticks, **kwargs)
     # One set of statistics for all N envs (reduce_batch_dims), so a checkpoint's statistics fit an eval env of
     # any size; torchrl calls batched containers "experimental" here, the update is the exact batched one.

@@ -43,7 +43,17 @@ from trainers.metrics import batch_metrics
 from trainers.models import build_actor, make_critic
 
 #: Config fields a resumed run may change (budget and bookkeeping); any other difference is an error.
-RESUMABLE_CHANGES = ("collector.batches", "collector.total_frames", "logger", "resume", "output_dir", "run_dir", "checkpoint.keep")
+#: (``env.compile_tree`` changes only the speed: the compiled tree computes the eager one's values to rounding.)
+RESUMABLE_CHANGES = (
+    "collector.batches",
+    "collector.total_frames",
+    "logger",
+    "resume",
+    "output_dir",
+    "run_dir",
+    "checkpoint.keep",
+    "env.compile_tree",
+)
 #: Keys the PPO update reads from a collected batch for the MLP actor (the rest — robot state, scene — is dropped
 #: early); :func:`ppo_keys` adds the actor's and critic's other inputs (the structured actor's robot state and scene).
 PPO_KEYS = (
