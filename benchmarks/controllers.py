@@ -17,7 +17,8 @@ is off).  The controllers compute in the env's float32.
 
 Last line: JSON with ``agent_steps_per_s_{kind}_n{N}``, ``rmp_over_vices_n{N}`` and ``rmp_over_raw_n{N}``
 (the compiled tree, as trained), ``rmp_over_vices_n{N}_eager`` / ``rmp_over_raw_n{N}_eager`` (eager tree),
-``vices_over_raw_n{N}`` (time ratios per agent step) and ``compile_s_n{N}``.
+``vices_over_raw_n{N}`` (wall-time ratios per agent step, best of the repeats), the same ratios of process CPU
+time with the suffix ``_cpu`` (robust when other jobs share the cores), and ``compile_s_n{N}``.
 """
 
 from __future__ import annotations
@@ -58,14 +59,18 @@ def make(kind: str, n: int, period_ms: int) -> TransformedEnv:
     return controlled_env(base, kind, ticks=ticks)
 
 
-def run(env: TransformedEnv, steps: int) -> float:
-    """Seconds for ``steps`` agent steps after a reset (the reset is not timed)."""
+def run(env: TransformedEnv, steps: int) -> tuple[float, float]:
+    """Wall and process-CPU seconds for ``steps`` agent steps after a reset (the reset is not timed).
+
+    The CPU time is the robust figure on a shared machine: everything here runs on one thread (one torch
+    thread, MuJoCo single-threaded), so it excludes the time spent waiting for a core.
+    """
     action = torch.zeros(env.action_spec.shape, dtype=env.action_spec.dtype)
     td = env.reset()
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for _ in range(steps):
         td = env.step(td.set("action", action))["next"]
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
 def main() -> None:
@@ -98,10 +103,14 @@ def main() -> None:
             if kind == "rmp_vices_compiled":
                 out[f"compile_s_n{n}"] = round(time.perf_counter() - start, 1)
         samples: dict[str, list[float]] = {kind: [] for kind in KINDS}
+        cpu: dict[str, list[float]] = {kind: [] for kind in KINDS}
         for _ in range(args.repeats):
             for kind, env in envs.items():
-                samples[kind].append(run(env, args.steps) / args.steps)
+                wall, used = run(env, args.steps)
+                samples[kind].append(wall / args.steps)
+                cpu[kind].append(used / args.steps)
         best = {kind: min(v) for kind, v in samples.items()}
+        best_cpu = {kind: min(v) for kind, v in cpu.items()}
         median = {kind: sorted(v)[len(v) // 2] for kind, v in samples.items()}
         for kind in KINDS:
             out[f"agent_steps_per_s_{kind}_n{n}"] = round(n / best[kind], 1)
@@ -111,10 +120,15 @@ def main() -> None:
         out[f"rmp_over_vices_n{n}_eager"] = round(best["rmp_vices"] / best["vices"], 3)
         out[f"rmp_over_raw_n{n}_eager"] = round(best["rmp_vices"] / best["raw"], 3)
         out[f"vices_over_raw_n{n}"] = round(best["vices"] / best["raw"], 3)
+        out[f"rmp_over_raw_n{n}_cpu"] = round(best_cpu["rmp_vices_compiled"] / best_cpu["raw"], 3)
+        out[f"rmp_over_vices_n{n}_cpu"] = round(best_cpu["rmp_vices_compiled"] / best_cpu["vices"], 3)
+        out[f"rmp_over_raw_n{n}_eager_cpu"] = round(best_cpu["rmp_vices"] / best_cpu["raw"], 3)
+        out[f"rmp_over_vices_n{n}_eager_cpu"] = round(best_cpu["rmp_vices"] / best_cpu["vices"], 3)
         print(
             f"N={n:4d}  s/agent-step  raw {best['raw']:.4f}  vices {best['vices']:.4f}  rmp_vices {best['rmp_vices']:.4f}"
             f"  compiled {best['rmp_vices_compiled']:.4f}  (rmp/vices {out[f'rmp_over_vices_n{n}']}, rmp/raw {out[f'rmp_over_raw_n{n}']};"
-            f" eager {out[f'rmp_over_vices_n{n}_eager']}, {out[f'rmp_over_raw_n{n}_eager']})",
+            f" eager {out[f'rmp_over_vices_n{n}_eager']}, {out[f'rmp_over_raw_n{n}_eager']}; CPU-time rmp/raw"
+            f" {out[f'rmp_over_raw_n{n}_cpu']}, eager {out[f'rmp_over_raw_n{n}_eager_cpu']})",
             flush=True,
         )
     out["control_period_ms"] = args.period

@@ -18,7 +18,7 @@ Evaluation runs in four phases (each timed when ``timings`` is passed):
 4. resolve — regularised ``q̈ = M⁺ f`` with an acceleration cap (:mod:`rmp_torch.resolve`).
 
 Speed: at a few hundred samples one evaluation is ~2 000 small ATen ops, bound by per-op dispatch,
-not FLOPs.  :meth:`RMPTree.compile_core` runs phases 1–4 through ``torch.compile`` (input checks
+not FLOPs.  :meth:`RMPTree.compile_core` runs phases 1–3 through ``torch.compile`` (input checks
 stay eager, outside the graph); ``keep=True`` and ``timings`` always use the eager path.
 """
 
@@ -196,11 +196,11 @@ class RMPTree(nn.Module):
         self._names: set[str] = {"root"}
         self._structure = None
         self.root = Node("root", None, self)
-        self._compiled = None  # torch.compile'd _evaluate, see compile_core
+        self._compiled = None  # torch.compile'd _assemble, see compile_core
         self._compile_kwargs: dict[str, object] = {}
 
     def compile_core(self, enabled: bool = True, **compile_kwargs: object) -> RMPTree:
-        """Evaluate phases 1–4 with ``torch.compile(**compile_kwargs)`` (default ``dynamic=False``).
+        """Evaluate phases 1–3 with ``torch.compile(**compile_kwargs)`` (default ``dynamic=False``; resolve stays eager).
 
         Why: the eager tree is dispatch-bound at small batches (~4.5 ms per call at B = 64 on one CPU
         thread, ~2.3 ms compiled; BENCHMARKS.md).  Input validation runs eagerly before the graph, so
@@ -211,7 +211,7 @@ class RMPTree(nn.Module):
         if enabled:
             compile_kwargs.setdefault("dynamic", False)
             self._compile_kwargs = dict(compile_kwargs)
-            self._compiled = torch.compile(self._evaluate, **compile_kwargs)
+            self._compiled = torch.compile(self._assemble, **compile_kwargs)
         else:
             self._compiled = None
         return self
@@ -360,20 +360,21 @@ class RMPTree(nn.Module):
             clock.lap("leaves")
         return states, outputs
 
-    def _evaluate(self, q: Tensor, qd: Tensor, ctx: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
-        """Phases 1–4 on validated, flattened inputs: ``(q̈ [B, n], f [B, n], M [B, n, n])`` (compiled by :meth:`compile_core`)."""
+    def _assemble(self, q: Tensor, qd: Tensor, ctx: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """Phases 1–3 on validated, flattened inputs: root ``(f [B, n], M [B, n, n])`` (what :meth:`compile_core` compiles;
+        the resolve stays eager: its data-dependent fallback would split the graph)."""
         states, outputs = self._push_and_leaves(q, qd, ctx)
-        force, metric = self._pullback(states, outputs)
-        return resolve(metric, force, self.eps_rel, self.eps_abs, self.max_accel), force, metric
+        return self._pullback(states, outputs)
 
     def _run_compiled(self, q: Tensor, qd: Tensor, ctx: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
         self._cached_structure()  # build the node order outside the graph
         try:
-            return self._compiled(q, qd, ctx)
+            force, metric = self._compiled(q, qd, ctx)
         except Exception as error:  # noqa: BLE001 - any backend failure; a real input error re-raises eagerly below
             warnings.warn(f"RMPTree: torch.compile failed ({type(error).__name__}: {error}); evaluating eagerly", stacklevel=3)
             self._compiled = None
-            return self._evaluate(q, qd, ctx)
+            force, metric = self._assemble(q, qd, ctx)
+        return resolve(metric, force, self.eps_rel, self.eps_abs, self.max_accel), force, metric
 
     def _pullback(self, states: dict[str, object], outputs: list[tuple[str, str, LeafOutput]]) -> tuple[Tensor, Tensor]:
         """Recursive pullback: leaves → their space, children → parents (reverse order) → root."""

@@ -9,6 +9,7 @@ All states are real env states (``TrajFollowEnv(...).current_state()``, float64)
 
 from __future__ import annotations
 
+import copy
 import functools
 
 import numpy as np
@@ -29,7 +30,14 @@ from rmp_torch.metric import COLLISION_SCALE, DIAGONAL_SCALE, OFF_DIAGONAL_SCALE
 from rmp_torch.state import TaskState
 from rmp_torch.transforms import CLIPPED_KEY, GOAL_KEYS, AgentRateTransform, RMPVICESTransform
 from rmp_torch.tree import leaf_blocks
-from trainers.structured import InverseDynamicsTransform, StructuredRMPPolicy, make_structured_actor
+from trainers.structured import (
+    METRIC_KEY,
+    InverseDynamicsTransform,
+    MetricShapedNormal,
+    StructuredRMPPolicy,
+    make_structured_actor,
+    metric_noise_scale_tril,
+)
 
 DT = torch.float64
 
@@ -260,9 +268,9 @@ def test_inverse_dynamics_transform_holds_the_acceleration() -> None:
     assert float(out.get(CLIPPED_KEY).max()) > 0, "pick an acceleration that clips some torques"
 
 
-def _policy(obs_size: int, robot, seed: int = 0) -> StructuredRMPPolicy:
+def _policy(obs_size: int, robot, seed: int = 0, **options) -> StructuredRMPPolicy:
     torch.manual_seed(seed)
-    return StructuredRMPPolicy(obs_size, robot).double()
+    return StructuredRMPPolicy(obs_size, robot, **options).double()
 
 
 def test_structured_actor_with_neutral_metric_reproduces_rmp_vices() -> None:
@@ -279,13 +287,13 @@ def test_structured_actor_with_neutral_metric_reproduces_rmp_vices() -> None:
     assert torch.equal(out["action"], out["loc"])  # the deterministic policy is the tree's q̈
 
 
-@functools.lru_cache(maxsize=1)
-def _collected():
+@functools.lru_cache(maxsize=2)
+def _collected(noise: str = "isotropic"):
     """2 envs × 3 agent steps (2 ticks each) collected without gradients, as a Collector does."""
     base = make_base(2, seed=11)
     env = TransformedEnv(base, Compose(InverseDynamicsTransform(base.robot), AgentRateTransform(2)))
     obs_size = env.observation_spec["observation"].shape[-1]
-    policy = _policy(obs_size, base.robot, seed=1)
+    policy = _policy(obs_size, base.robot, seed=1, noise=noise)
     with torch.no_grad():  # a metric head away from 0, so the checks are not only at the neutral point
         policy.metric_head.weight.normal_(0.0, 0.1, generator=torch.Generator().manual_seed(2))
         policy.metric_head.bias.uniform_(-0.5, 0.5, generator=torch.Generator().manual_seed(3))
@@ -295,8 +303,9 @@ def _collected():
     return env, policy, actor, data
 
 
-def test_ppo_loss_backward_reaches_the_metric_parameters() -> None:
-    _, policy, actor, data = _collected()
+@pytest.mark.parametrize("noise", ["isotropic", "metric"])
+def test_ppo_loss_backward_reaches_the_metric_parameters(noise: str) -> None:
+    _, policy, actor, data = _collected(noise)
     obs_size = data["observation"].shape[-1]
     torch.manual_seed(0)
     critic = ValueOperator(
@@ -319,11 +328,13 @@ def test_ppo_loss_backward_reaches_the_metric_parameters() -> None:
     assert float(grad[12].abs()) > 0, "the collision scale got no gradient: no damper was active in the collected states"
 
 
-def test_actor_log_prob_gradcheck_wrt_metric_parameters() -> None:
+@pytest.mark.parametrize("noise", ["isotropic", "metric"])
+def test_actor_log_prob_gradcheck_wrt_metric_parameters(noise: str) -> None:
     """The log-probability PPO re-scores (``actor.get_dist(stored state).log_prob(stored q̈)``) as a function of
-    the metric head's parameters, swapped into the actor functionally (as torchrl's losses do)."""
-    _, policy, actor, data = _collected()
-    batch = data[:, :2].reshape(-1).exclude("loc", "scale", "action_log_prob")  # 4 stored samples
+    the metric head's parameters, swapped into the actor functionally (as torchrl's losses do).  With
+    ``noise="metric"`` the gradient runs through the mean and through the root metric in the precision."""
+    _, policy, actor, data = _collected(noise)
+    batch = data[:, :2].reshape(-1).exclude("loc", "scale", METRIC_KEY, "action_log_prob")  # 4 stored samples
     params = TensorDict.from_module(actor)
     key_w, key_b = ("module", "0", "module", "metric_head", "weight"), ("module", "0", "module", "metric_head", "bias")
     assert params.get(key_w) is policy.metric_head.weight, "the functional key must name the metric head"
@@ -344,3 +355,89 @@ def test_actor_log_prob_gradcheck_wrt_metric_parameters() -> None:
     weight = weight0.clone().requires_grad_()
     assert gradcheck(lambda b: log_prob(weight0, b), (bias,), eps=1e-6, atol=1e-6)
     assert gradcheck(lambda w: log_prob(w, bias0), (weight,), eps=1e-6, atol=1e-6, fast_mode=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# §2 metric-shaped exploration noise (noise="metric")
+# ---------------------------------------------------------------------------------------------
+def _numpy_log_density(x: np.ndarray, loc: np.ndarray, std: np.ndarray, metric: np.ndarray, m0: float) -> float:
+    """``log N(x; loc, Σ)`` with the precision ``P = D⁻¹ (I + M/m0) D⁻¹`` written out (no Cholesky, no inverse)."""
+    n = loc.shape[-1]
+    d_inv = np.diag(1.0 / std)
+    precision = d_inv @ (np.eye(n) + 0.5 * (metric + metric.T) / m0) @ d_inv
+    sign, logdet = np.linalg.slogdet(precision)
+    assert sign > 0
+    r = x - loc
+    return float(-0.5 * r @ precision @ r + 0.5 * logdet - 0.5 * n * np.log(2 * np.pi))
+
+
+def test_metric_noise_log_prob_is_the_closed_form_density_and_the_mean_is_the_tree() -> None:
+    """At real env states (metric head away from 0): ``log_prob`` against numpy's closed form, the covariance against
+    ``D (I + M/m0)⁻¹ D`` by ``torch.linalg.inv``, ``M`` the tree's own root metric, and loc / scale (so the
+    deterministic action) bit for bit those of ``noise="isotropic"``."""
+    _, iso_policy, iso_actor, data = _collected("isotropic")
+    _, policy, actor, _ = _collected("metric")
+    torch.testing.assert_close(policy.state_dict(), iso_policy.state_dict(), rtol=0, atol=0)  # same seeds, same net
+    state = data.reshape(-1).exclude("loc", "scale", METRIC_KEY, "action", "action_log_prob")  # 6 stored states
+    with torch.no_grad():
+        iso_out, metric_out = iso_actor.module[0](state.clone()), actor.module[0](state.clone())
+    assert torch.equal(metric_out["loc"], iso_out["loc"]) and torch.equal(metric_out["scale"], iso_out["scale"])
+    # an anisotropic D and m0 != 1 on a copy (the cached policy serves the other tests)
+    m0 = 0.7
+    policy = copy.deepcopy(policy)
+    policy.metric_scale = m0  # make_structured_actor passes it to the distribution
+    with torch.no_grad():
+        policy.std.scale.copy_(torch.linspace(-1.0, 1.0, 7, dtype=DT))
+    actor = make_structured_actor(policy, actor.spec)
+    with torch.no_grad():
+        dist = actor.get_dist(state.clone())
+        mine = actor.module[0](state.clone())
+    assert isinstance(dist, MetricShapedNormal)
+    assert torch.equal(mine["loc"], iso_out["loc"]) and torch.equal(dist.deterministic_sample, iso_out["loc"])
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        assert torch.equal(actor(state.clone())["action"], iso_out["loc"])
+    # M is the tree's root metric at that state with the policy's own command
+    vices, metric_action = policy.agent_command(state["observation"])
+    robot = {k: state["robot", k] for k in ("q", "qd", "ee_position", "ee_rotation", "base_position", "base_rotation")}
+    robot.update({k: state["obstacles", k] for k in state["obstacles"].keys()})
+    with torch.no_grad():
+        tree = policy.tree(robot["q"], robot["qd"], policy.tree_context(vices, metric_action, robot))
+    assert torch.equal(mine[METRIC_KEY], tree.metric)
+    # closed-form density at random actions near the mean
+    x = mine["loc"] + torch.tensor(np.random.default_rng(4).normal(0.0, 2.0, (6, 7)))
+    expect = [
+        _numpy_log_density(x[i].numpy(), mine["loc"][i].numpy(), mine["scale"][i].numpy(), mine[METRIC_KEY][i].numpy(), m0)
+        for i in range(6)
+    ]
+    np.testing.assert_allclose(dist.log_prob(x).numpy(), expect, rtol=1e-10, atol=1e-10)
+    d = torch.diag_embed(mine["scale"])
+    eye = torch.eye(7, dtype=DT)
+    cov = d @ torch.linalg.inv(eye + 0.5 * (mine[METRIC_KEY] + mine[METRIC_KEY].mT) / m0) @ d
+    torch.testing.assert_close(dist.covariance_matrix, cov, rtol=1e-10, atol=1e-12)
+    assert float(mine[METRIC_KEY].abs().max()) > 1.0, "the states must have a root metric of order 1 or more"
+    # zero metric: exactly the isotropic Normal's density
+    flat = MetricShapedNormal(mine["loc"], mine["scale"], torch.zeros_like(mine[METRIC_KEY]), m0)
+    iso = torch.distributions.Normal(mine["loc"], mine["scale"]).log_prob(x).sum(-1)
+    torch.testing.assert_close(flat.log_prob(x), iso, rtol=1e-12, atol=1e-12)
+
+
+def test_metric_noise_is_suppressed_along_heavily_weighted_directions() -> None:
+    """Samples' variance along the root metric's top eigenvector is ``σ² / (1 + λ_max/m0)``, along its bottom one
+    ``σ² / (1 + λ_min/m0)`` (isotropic σ), never above σ²; float32 with a metric of 1e6 still factorises."""
+    gen = torch.Generator().manual_seed(0)
+    basis, _ = torch.linalg.qr(torch.randn(7, 7, generator=gen, dtype=DT))
+    eig = torch.tensor([1e-2, 0.1, 0.5, 1.0, 3.0, 30.0, 300.0], dtype=DT)
+    metric = basis @ torch.diag(eig) @ basis.T
+    sigma, m0 = 3.0, 1.0
+    loc = torch.randn(7, generator=gen, dtype=DT)
+    dist = MetricShapedNormal(loc, torch.full((7,), sigma, dtype=DT), metric, m0)
+    torch.manual_seed(1)
+    samples = dist.sample((40000,)) - loc
+    var = (samples @ basis).square().mean(0)  # empirical variance along each eigenvector
+    expect = sigma**2 / (1 + eig / m0)
+    torch.testing.assert_close(var, expect, rtol=0.05, atol=0)
+    assert float(var[-1]) < 0.01 * float(var[0])
+    assert bool((torch.linalg.eigvalsh(dist.covariance_matrix) <= sigma**2 * (1 + 1e-12)).all())
+    big = metric_noise_scale_tril(torch.ones(7), (1e6 * basis @ torch.diag(eig / 300) @ basis.T).float())
+    assert big.dtype == torch.float32 and bool(torch.isfinite(big).all())
+    assert bool((torch.diagonal(big, dim1=-2, dim2=-1) > 0).all())

@@ -19,16 +19,17 @@ from contextlib import redirect_stdout
 import pytest
 import torch
 from torchrl.data import Unbounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from trainers.checkpoint import load_checkpoint
 from trainers.cli import main
-from trainers.config import compose_config
+from trainers.config import ConfigError, compose_config, validate_train_config
 from trainers.environment import make_env
 from trainers.evaluate import load_policy
 from trainers.logs import read_scalar
 from trainers.models import build_actor, make_critic
 from trainers.ppo import PPO_KEYS, PPOTrainer, ppo_keys
-from trainers.structured import POLICY_IN_KEYS, InverseDynamicsTransform, StructuredRMPPolicy
+from trainers.structured import METRIC_KEY, POLICY_IN_KEYS, InverseDynamicsTransform, MetricShapedNormal, StructuredRMPPolicy
 
 TINY = ["task=door", "controller=rmp_vices_metric_grad", "env.num_envs=2", "env.episode_steps=4", "env.ticks=2"]
 TINY += ["collector.frames_per_batch=8", "collector.batches=2", "loss.mini_batch_size=4", "loss.ppo_epochs=2"]
@@ -143,3 +144,43 @@ def test_resume_is_exact(tmp_path):
     trained_params = dict(straight.loss.named_parameters())
     assert len(fresh) > 0 and all(not torch.equal(trained_params[n], p) for n, p in fresh.items())
     assert any("metric_head" in n for n in fresh)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "field"),
+    [
+        (["controller.policy.noise=gaussian"], "controller.policy.noise"),
+        (["controller.policy.noise=null"], "controller.policy.noise"),
+        (["controller.policy.noise=metric", "controller.policy.metric_scale=0"], "controller.policy.metric_scale"),
+        (["controller.policy.metric_scale=-1"], "controller.policy.metric_scale"),
+    ],
+)
+def test_bad_noise_options_fail_naming_the_field(overrides, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        validate_train_config(compose_config("train", [*TINY, *overrides]))
+    with pytest.raises(ValueError, match="noise"):
+        StructuredRMPPolicy(18, noise="gaussian")
+
+
+def test_metric_noise_trains_and_evaluates_deterministically(tmp_path):
+    """One PPO batch with ``noise=metric``: finite KL, the metric head moved; the rebuilt actor's deterministic
+    action is the tree's ``q̈`` (the mean)."""
+    cfg = compose_config("train", [*TINY, "collector.batches=1", "controller.policy.noise=metric", f"run_dir={tmp_path}"])
+    validate_train_config(cfg)
+    trainer = PPOTrainer(cfg)
+    assert METRIC_KEY not in trainer.ppo_keys  # the loss recomputes the metric from the stored state
+    trainer.train()
+    _, kl = read_scalar(tmp_path, "train/kl_approx")
+    assert len(kl) == 1 and math.isfinite(float(kl[0]))
+    state = load_checkpoint(tmp_path)
+    assert float(state["actor"][METRIC_HEAD[1]].abs().max()) > 0
+    _, actor = load_policy(state)
+    assert _policy(actor).noise == "metric"
+    env = make_env(cfg, num_envs=2, seed=1)
+    td = env.reset()
+    with torch.no_grad():
+        assert isinstance(actor.get_dist(td.clone()), MetricShapedNormal)
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            out = actor(td.clone())
+    assert torch.equal(out["action"], out["loc"])
+    env.close()

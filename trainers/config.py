@@ -168,7 +168,7 @@ def _validate_controller(cfg: DictConfig) -> None:
         if policy is not None:  # silently ignored otherwise: the MLP actor is configured by 'model'
             raise ConfigError(f"'controller.policy' is only read by controller.kind={INVERSE_DYNAMICS!r} (this is {kind!r})")
         return
-    from trainers.structured import InverseDynamicsTransform, StructuredRMPPolicy
+    from trainers.structured import NOISE_TYPES, InverseDynamicsTransform, StructuredRMPPolicy
 
     # InverseDynamicsTransform passes only action_key / robot_key to ControllerTransform: its own signature is the list
     _check_kwargs("controller.kwargs", cfg.controller.kwargs, [InverseDynamicsTransform.__init__])
@@ -177,6 +177,11 @@ def _validate_controller(cfg: DictConfig) -> None:
     _check_kwargs("controller.policy", policy, [StructuredRMPPolicy.__init__], extra_reserved=POLICY_RESERVED)
     if OmegaConf.select(cfg, "controller.policy.init_std") is not None:  # else StructuredRMPPolicy's default
         _positive_float(cfg, "controller.policy.init_std")
+    # noise options: checked whenever present, null included (StructuredRMPPolicy would get None, not its default)
+    if policy is not None and "metric_scale" in policy:
+        _positive_float(cfg, "controller.policy.metric_scale")
+    if policy is not None and "noise" in policy and policy.noise not in NOISE_TYPES:
+        raise ConfigError(f"'controller.policy.noise' must be one of {list(NOISE_TYPES)}, got {policy.noise!r}")
 
 
 def _check_kwargs(field: str, kwargs: DictConfig | None, targets: Sequence[object], extra_reserved: Sequence[str] = ()) -> None:

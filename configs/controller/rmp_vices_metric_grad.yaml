@@ -14,4 +14,6 @@ policy:                    # trainers.structured.StructuredRMPPolicy options; hi
                            # (64 envs, batch 1) std 1 gave approx. KL 88 and clip fraction 0.95 per update (rmp_vices:
                            # 0.02, 0.26); std 3: 0.37, 0.64; std 10: 0.02, 0.22 but ~100 collisions per batch (the
                            # noise is added after the tree, so collision avoidance does not shape it)
+  noise: isotropic         # placeholder, set below after the sweep
+  metric_scale: 1.0
   tree_options: {}         # build_rmp_vices_tree options over rmp_torch.transforms.DEFAULT_TREE_OPTIONS
