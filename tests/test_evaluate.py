@@ -19,7 +19,8 @@ from trainers.config import ConfigError, compose_config
 from trainers.evaluate import EvalResult, cached_evaluate_checkpoint, evaluate_checkpoint, run_evaluation, table_rows, validate_eval_config
 from trainers.plots import _mean_std
 
-TINY = ["env.num_envs=2", "env.episode_steps=6", "env.ticks=2", "collector.frames_per_batch=8", "collector.batches=2"]
+TINY = ["env.compile_tree=false", "env.num_envs=2", "env.episode_steps=6", "env.ticks=2"]
+TINY += ["collector.frames_per_batch=8", "collector.batches=2"]
 TINY += ["loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
 EVAL = ["episodes=5", "num_envs=2", "episode_steps=4", "seed=3"]
 
@@ -159,3 +160,22 @@ def test_bad_eval_configs_name_the_field(overrides, field, capsys):
 def test_all_needs_checkpoints(tmp_path):
     with pytest.raises(ConfigError, match="results_dir"):
         run_evaluation(compose_config("evaluate", ["all=true", f"results_dir={tmp_path}"]))
+
+
+def test_runs_of_different_budgets_are_not_pooled(tmp_path):
+    from trainers.evaluate import EvalResult, budget_keys, table_rows, write_table
+
+    def result(controller: str, frames: int, reward: float) -> EvalResult:
+        e = np.zeros(2)
+        return EvalResult("door", controller, 0, "x", frames, np.full(2, reward), e + 5, e, e, np.zeros(0), np.zeros((2, 2, 3)))
+
+    results = [result("vices", 163840, 1.0), result("vices", 655360, 3.0), result("rmp_vices", 163840, 2.0)]
+    rows = table_rows(results)
+    assert [(r["controller"], r["frames"], r["reward_mean"]) for r in rows] == [
+        ("vices", 163840, 1.0),
+        ("rmp_vices", 163840, 2.0),
+        ("vices", 655360, 3.0),
+    ]
+    assert budget_keys(results) == ["vices@164k", "vices@655k", "rmp_vices"]
+    md, _ = write_table(rows, tmp_path)
+    assert "| VICES | door-open | 655k | 3 ± 0 |" in md.read_text()

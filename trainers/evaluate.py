@@ -35,7 +35,17 @@ from trainers.models import build_actor
 from trainers.plots import plot_collision_forces, plot_training_curves
 
 #: Table I columns (CSV header).
-TABLE_COLUMNS = ("controller", "task", "runs", "episodes", "reward_mean", "reward_std", "collisions_per_100", "joint_limits_per_100")
+TABLE_COLUMNS = (
+    "controller",
+    "task",
+    "frames",
+    "runs",
+    "episodes",
+    "reward_mean",
+    "reward_std",
+    "collisions_per_100",
+    "joint_limits_per_100",
+)
 
 
 @dataclass
@@ -199,19 +209,25 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
 
 # ---- Table I ---------------------------------------------------------------------------------------
 def table_rows(results: list[EvalResult]) -> list[dict[str, object]]:
-    """Table I rows per (controller, task): episodes of all its checkpoints (seeds) pooled."""
-    groups: dict[tuple[str, str], list[EvalResult]] = defaultdict(list)
+    """Table I rows per (controller, task, training frames): episodes of all its checkpoints (seeds) pooled.
+
+    Runs of different budgets are never pooled (a results tree may hold both, e.g. ``results/b160``)."""
+    groups: dict[tuple[str, str, int], list[EvalResult]] = defaultdict(list)
     for r in results:
-        groups[(r.controller, r.task)].append(r)
+        groups[(r.controller, r.task, int(r.frames))].append(r)
     rows = []
     order = {"traj": 0, "door": 1, "block": 2}
-    for (controller, task), rs in sorted(groups.items(), key=lambda kv: (kv[0][0] != "vices", order.get(kv[0][1], 9))):
+    controllers = {"vices": 0, "rmp_vices": 1, "rmp_vices_metric_action": 2, "rmp_vices_metric_grad": 3}
+    for (controller, task, frames), rs in sorted(
+        groups.items(), key=lambda kv: (kv[0][2], controllers.get(kv[0][0], 9), order.get(kv[0][1], 9), kv[0][0])
+    ):
         rewards = np.concatenate([r.rewards for r in rs])
         n = len(rewards)
         rows.append(
             {
                 "controller": controller,
                 "task": task,
+                "frames": frames,
                 "runs": len(rs),
                 "episodes": n,
                 "reward_mean": float(rewards.mean()),
@@ -243,12 +259,12 @@ def write_table(rows: list[dict[str, object]], out_dir: Path) -> tuple[Path, Pat
         writer.writeheader()
         writer.writerows(rows)
     lines = [
-        "| controller | task | avg reward | collisions | joint-limit events | runs | episodes |",
-        "|---|---|---|---|---|---|---|",
+        "| controller | task | training frames | avg reward | collisions | joint-limit events | runs | episodes |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {_NAMES.get(r['controller'], r['controller'])} | {_NAMES.get(r['task'], r['task'])} "
+            f"| {_NAMES.get(r['controller'], r['controller'])} | {_NAMES.get(r['task'], r['task'])} | {_frames_label(int(r['frames']))} "
             f"| {r['reward_mean']:.0f} ± {r['reward_std']:.0f} | {r['collisions_per_100']:.0f} | {r['joint_limits_per_100']:.0f} "
             f"| {r['runs']} | {r['episodes']} |"
         )
@@ -256,6 +272,19 @@ def write_table(rows: list[dict[str, object]], out_dir: Path) -> tuple[Path, Pat
     lines.append("Collisions and joint-limit events per 100 episodes (each ends its episode); reward: mean ± std over episodes.")
     md_path.write_text("\n".join(lines) + "\n")
     return md_path, csv_path
+
+
+def _frames_label(frames: int) -> str:
+    """``163840`` → ``"164k"``, ``1503232`` → ``"1.50M"``."""
+    return f"{frames / 1e6:.2f}M" if frames >= 1_000_000 else f"{frames / 1e3:.0f}k"
+
+
+def budget_keys(results: list[EvalResult]) -> list[str]:
+    """Each result's plot group: its controller, plus ``@<frames>`` where a (task, controller) has several budgets."""
+    budgets: dict[tuple[str, str], set[int]] = defaultdict(set)
+    for r in results:
+        budgets[(r.task, r.controller)].add(int(r.frames))
+    return [r.controller + (f"@{_frames_label(int(r.frames))}" if len(budgets[(r.task, r.controller)]) > 1 else "") for r in results]
 
 
 def write_episodes(results: list[EvalResult], path: Path) -> Path:
@@ -340,8 +369,9 @@ def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
         "table_csv": csv_path,
         "episodes_csv": write_episodes(results, out_dir / "episodes.csv"),
     }
-    outputs["collision_forces_png"] = plot_collision_forces(results, out_dir / "collision_forces.png")
-    runs = [(r.task, r.controller, r.seed, _run_dir_of(Path(r.checkpoint))) for r in results]
+    keys = budget_keys(results)
+    outputs["collision_forces_png"] = plot_collision_forces(results, out_dir / "collision_forces.png", keys=keys)
+    runs = [(r.task, key, r.seed, _run_dir_of(Path(r.checkpoint))) for r, key in zip(results, keys)]
     outputs["training_curves_png"] = plot_training_curves(runs, out_dir / "training_curves.png")
     if cfg.gif:
         done: set[tuple[str, str]] = set()

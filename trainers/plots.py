@@ -40,26 +40,45 @@ CURVES = (
 )
 
 
+def _label(key: str) -> str:
+    """A plot group ``controller`` or ``controller@budget`` (trainers.evaluate.budget_keys) → legend text."""
+    controller, _, budget = key.partition("@")
+    return LABELS.get(controller, controller) + (f", {budget} frames" if budget else "")
+
+
+def _frames_of(budget: str) -> float:
+    return float(budget[:-1]) * (1e6 if budget.endswith("M") else 1e3) if budget else 0.0
+
+
+def _style(key: str, keys) -> dict[str, object]:
+    """Colour by controller; the budgets of one controller solid, dashed, dotted from the smallest up."""
+    controller, _, budget = key.partition("@")
+    budgets = sorted({k.partition("@")[2] for k in keys if k.partition("@")[0] == controller}, key=_frames_of)
+    return {"color": COLORS.get(controller), "linestyle": ("-", "--", ":", "-.")[budgets.index(budget) % 4]}
+
+
 def _tasks(tasks) -> list[str]:
     present = set(tasks)
     return [t for t in TASK_ORDER if t in present] + sorted(present - set(TASK_ORDER))
 
 
-def plot_collision_forces(results, path: Path) -> Path:
-    """Fig. 4 from :class:`trainers.evaluate.EvalResult` s (``forces`` in N)."""
+def plot_collision_forces(results, path: Path, keys: list[str] | None = None) -> Path:
+    """Fig. 4 from :class:`trainers.evaluate.EvalResult` s (``forces`` in N); ``keys``: each result's group
+    (default its controller; :func:`trainers.evaluate.budget_keys` separates budgets)."""
+    keys = keys or [r.controller for r in results]
     tasks = _tasks(r.task for r in results)
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         by_controller: dict[str, list[np.ndarray]] = defaultdict(list)
-        for r in results:
+        for r, key in zip(results, keys):
             if r.task == task:
-                by_controller[r.controller].append(r.forces)
+                by_controller[key].append(r.forces)
         forces = {c: np.concatenate(f) for c, f in by_controller.items()}
         top = max([f.max() for f in forces.values() if f.size] + [1.0])
         bins = np.linspace(0.0, top, 21)
         for controller, f in sorted(forces.items()):
-            label = f"{LABELS.get(controller, controller)} ({f.size} collisions)"
-            ax.hist(f, bins=bins, alpha=0.6, color=COLORS.get(controller), label=label)
+            label = f"{_label(controller)} ({f.size} collisions)"
+            ax.hist(f, bins=bins, alpha=0.6, color=COLORS.get(controller.partition("@")[0]), label=label)
         ax.set_title(LABELS.get(task, task))
         ax.set_xlabel("collision force (N)")
         ax.set_ylabel("colliding agent steps")
@@ -79,7 +98,8 @@ def _mean_std(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, 
 
 
 def plot_training_curves(runs, path: Path) -> Path:
-    """Fig. 5 from ``runs``: ``(task, controller, seed, run_dir)`` tuples (one per seed)."""
+    """Fig. 5 from ``runs``: ``(task, group, seed, run_dir)`` tuples (one per seed; group: a controller, or
+    ``controller@budget`` from :func:`trainers.evaluate.budget_keys`)."""
     tasks = _tasks(task for task, *_ in runs)
     fig, axes = plt.subplots(len(CURVES), len(tasks), figsize=(4.5 * len(tasks), 2.8 * len(CURVES)), squeeze=False, sharex="col")
     for col, task in enumerate(tasks):
@@ -94,10 +114,9 @@ def plot_training_curves(runs, path: Path) -> Path:
                 frames, mean, std = _mean_std(curves)
                 n = sum(c[0].size > 0 for c in curves)
                 marker = "o" if frames.size < 30 else None  # short runs: a line of 1-2 points is invisible
-                ax.plot(
-                    frames, mean, color=COLORS.get(controller), marker=marker, label=f"{LABELS.get(controller, controller)} ({n} seeds)"
-                )
-                ax.fill_between(frames, mean - std, mean + std, color=COLORS.get(controller), alpha=0.25)
+                style = _style(controller, controllers)
+                ax.plot(frames, mean, marker=marker, label=f"{_label(controller)} ({n} seeds)", **style)
+                ax.fill_between(frames, mean - std, mean + std, color=style["color"], alpha=0.25)
             ax.set_ylabel(label)
             if row == 0:
                 ax.set_title(LABELS.get(task, task))
