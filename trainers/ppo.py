@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
+from torch import Tensor
 from torchrl.collectors import Collector
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
@@ -138,11 +139,18 @@ class PPOTrainer:
             critic_coeff=float(cfg.loss.critic_coef),
             loss_critic_type=str(cfg.loss.loss_critic_type),
             normalize_advantage=bool(cfg.loss.normalize_advantage),
+            # the loss calls actor and critic as modules: no target networks here, so the functional parameter
+            # copies (swapped into the modules on every call, ~15 % of an update's time) buy nothing
+            functional=False,
         )
         # trainable parameters only: the structured actor's RMP tree holds constants as frozen parameters
         # (for the MLP actor every parameter is trainable, so the list, and the optimiser's state, are as before)
         params = [p for p in [*self.actor.parameters(), *self.critic.parameters()] if p.requires_grad]
-        self.optim = torch.optim.Adam(params, lr=float(cfg.optim.lr), eps=float(cfg.optim.eps), weight_decay=float(cfg.optim.weight_decay))
+        # foreach: one multi-tensor kernel per Adam step instead of a loop over the ~12 parameter tensors
+        # (the CPU default is the loop); the update is the same maths
+        self.optim = torch.optim.Adam(
+            params, lr=float(cfg.optim.lr), eps=float(cfg.optim.eps), weight_decay=float(cfg.optim.weight_decay), foreach=True
+        )
         self.obs_norm_state: dict[str, Any] | None = None
         self.state = TrainState()
         self.logger = None
@@ -191,37 +199,43 @@ class PPOTrainer:
         """``ppo_epochs`` epochs of clipped-PPO mini-batch updates on one batch ``[N, T]``; mean losses."""
         cfg = self.cfg
         data = data.select(*self.ppo_keys)
-        sums: dict[str, float] = {}
+        sums: dict[str, Tensor] = {}
         count = 0
         alpha = 1.0
-        mini = int(cfg.loss.mini_batch_size)
+        # config values read once: OmegaConf access costs ~10 µs each, 640 updates per batch
+        mini, lr, clip = int(cfg.loss.mini_batch_size), float(cfg.optim.lr), float(cfg.loss.clip_epsilon)
+        anneal_lr, anneal_clip = bool(cfg.optim.anneal_lr), bool(cfg.loss.anneal_clip_epsilon)
+        max_norm = None if cfg.optim.max_grad_norm is None else float(cfg.optim.max_grad_norm)
+        params = [p for group in self.optim.param_groups for p in group["params"]]
         for _ in range(int(cfg.loss.ppo_epochs)):
             flat = self.compute_advantage(data).reshape(-1)
             # shuffled mini-batches without replacement, a fresh permutation per epoch: what the recipe's
             # TensorDictReplayBuffer + SamplerWithoutReplacement yields, without the buffer's hidden state
             for index in torch.randperm(flat.numel()).split(mini):
                 minibatch = flat[index]
-                if cfg.optim.anneal_lr:  # recipe: linear decay to 0 over all updates of the run
+                if anneal_lr:  # recipe: linear decay to 0 over all updates of the run
                     alpha = 1.0 - self.state.updates / self.total_updates
                     for group in self.optim.param_groups:
-                        group["lr"] = float(cfg.optim.lr) * alpha
-                if cfg.loss.anneal_clip_epsilon:
-                    self.loss.clip_epsilon.copy_(float(cfg.loss.clip_epsilon) * alpha)
+                        group["lr"] = lr * alpha
+                if anneal_clip:
+                    self.loss.clip_epsilon.copy_(clip * alpha)
                 losses = self.loss(minibatch)
                 total = losses["loss_objective"] + losses["loss_critic"]
                 if "loss_entropy" in losses.keys():
                     total = total + losses["loss_entropy"]
                 self.optim.zero_grad(set_to_none=True)
                 total.backward()
-                if cfg.optim.max_grad_norm is not None:
-                    torch.nn.utils.clip_grad_norm_(self.loss.parameters(), float(cfg.optim.max_grad_norm))
+                if max_norm is not None:
+                    # the optimised parameters (the structured actor's frozen tree constants have no gradient)
+                    torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
                 self.optim.step()
                 self.state.updates += 1
                 count += 1
                 for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction", "kl_approx"):
-                    if key in losses.keys():
-                        sums[key] = sums.get(key, 0.0) + losses[key].detach().float().mean().item()
-        out = {key: value / count for key, value in sums.items()}
+                    if key in losses.keys():  # summed as tensors: no host sync per update
+                        value = losses[key].detach().float().mean()
+                        sums[key] = sums[key] + value if key in sums else value
+        out = {key: float(value) / count for key, value in sums.items()}
         out["lr"] = self.optim.param_groups[0]["lr"]
         return out
 
