@@ -1,12 +1,31 @@
 #!/usr/bin/env bash
 # Training runs behind RESULTS.md (run from the repo root; sequential, one core each).
+#
+#   ./scripts/train_results.sh                                   # 40 batches: traj x {VICES, RMP-VICES} x seeds 0-2,
+#                                                                #   door and block x both x seed 0
+#   CONTROLLERS="rmp_vices_metric_action rmp_vices_metric_grad" ./scripts/train_results.sh
+#                                                                # issue 6: door x seeds 0-2 and traj x seed 0 each
+#   BATCHES=160 OUTPUT=results/b160 TRAJ_SEEDS=0 ./scripts/train_results.sh
+#                                                                # 160 batches (655k frames): tasks x both x seed 0
+#
 # BATCHES defaults to 40 (164k agent frames per run), a tenth of the paper's 367: see RESULTS.md.
 # A finished run (checkpoints/last.pt at its budget) is resumed as a no-op, so the script can be re-run.
 set -euo pipefail
 BATCHES=${BATCHES:-40}
-run() { python -m trainers train task="$1" controller="$2" seed="$3" collector.batches="$BATCHES" logger.progress=false; }
+OUTPUT=${OUTPUT:-results}
+TRAJ_SEEDS=${TRAJ_SEEDS:-0 1 2}
+run() {
+  python -m trainers train task="$1" controller="$2" seed="$3" collector.batches="$BATCHES" logger.progress=false output_dir="$OUTPUT"
+}
 for controller in ${CONTROLLERS:-vices rmp_vices}; do
-  if [ "$controller" = rmp_vices_metric_action ]; then run door "$controller" 0; continue; fi  # issue 6: door, one seed so far
-  for task in traj door block; do run "$task" "$controller" 0; done
-  for seed in 1 2; do run traj "$controller" "$seed"; done
+  case "$controller" in
+    rmp_vices_metric_action | rmp_vices_metric_grad)  # issue 6: door is the task of the paper's reward gap
+      for seed in 0 1 2; do run door "$controller" "$seed"; done
+      run traj "$controller" 0
+      ;;
+    *)
+      for task in door block; do run "$task" "$controller" 0; done
+      for seed in $TRAJ_SEEDS; do run traj "$controller" "$seed"; done
+      ;;
+  esac
 done
