@@ -375,7 +375,7 @@ def test_metric_noise_log_prob_is_the_closed_form_density_and_the_mean_is_the_tr
     """At real env states (metric head away from 0): ``log_prob`` against numpy's closed form, the covariance against
     ``D (I + M/m0)⁻¹ D`` by ``torch.linalg.inv``, ``M`` the tree's own root metric, and loc / scale (so the
     deterministic action) bit for bit those of ``noise="isotropic"``."""
-    _, iso_policy, iso_actor, data = _collected("isotropic")
+    env, iso_policy, iso_actor, data = _collected("isotropic")
     _, policy, actor, _ = _collected("metric")
     torch.testing.assert_close(policy.state_dict(), iso_policy.state_dict(), rtol=0, atol=0)  # same seeds, same net
     state = data.reshape(-1).exclude("loc", "scale", METRIC_KEY, "action", "action_log_prob")  # 6 stored states
@@ -387,8 +387,8 @@ def test_metric_noise_log_prob_is_the_closed_form_density_and_the_mean_is_the_tr
     policy = copy.deepcopy(policy)
     policy.metric_scale = m0  # make_structured_actor passes it to the distribution
     with torch.no_grad():
-        policy.std.scale.copy_(torch.linspace(-1.0, 1.0, 7, dtype=DT))
-    actor = make_structured_actor(policy, actor.spec)
+        policy.std.state_independent_scale.copy_(torch.linspace(-1.0, 1.0, 7, dtype=DT))
+    actor = make_structured_actor(policy, env.full_action_spec_unbatched)
     with torch.no_grad():
         dist = actor.get_dist(state.clone())
         mine = actor.module[0](state.clone())
@@ -438,6 +438,10 @@ def test_metric_noise_is_suppressed_along_heavily_weighted_directions() -> None:
     torch.testing.assert_close(var, expect, rtol=0.05, atol=0)
     assert float(var[-1]) < 0.01 * float(var[0])
     assert bool((torch.linalg.eigvalsh(dist.covariance_matrix) <= sigma**2 * (1 + 1e-12)).all())
+    # differentiable in the mean, the std and the metric (the last is what carries the metric head's second path)
+    x = (loc + 2.0 * torch.randn(3, 7, generator=gen, dtype=DT)).detach()
+    args = (loc.clone().requires_grad_(), torch.full((7,), sigma, dtype=DT).requires_grad_(), metric.clone().requires_grad_())
+    assert gradcheck(lambda mu, sd, m: MetricShapedNormal(mu, sd, m, 0.5).log_prob(x), args, eps=1e-6, atol=1e-6)
     big = metric_noise_scale_tril(torch.ones(7), (1e6 * basis @ torch.diag(eig / 300) @ basis.T).float())
     assert big.dtype == torch.float32 and bool(torch.isfinite(big).all())
     assert bool((torch.diagonal(big, dim1=-2, dim2=-1) > 0).all())

@@ -131,14 +131,16 @@ def metric_noise_scale_tril(scale: Tensor, metric: Tensor, metric_scale: float =
         scale: ``σ [*B, n]`` (or broadcastable), the std along every direction where ``M`` is 0, rad/s².
         metric: ``M [*B, n, n]``, the RMP tree's root metric (positive semi-definite; symmetrised here, since
             the tree's sums of ``Jᵀ G J`` are symmetric only up to rounding).
-        metric_scale: ``m0 > 0``, the metric scale at which the noise along a direction is halved in variance.
+        metric_scale: ``m0 > 0``: along an eigenvector of ``M`` with eigenvalue ``m0`` the variance is halved
+            (for an isotropic ``σ``).
 
     ``A = I + M/m0`` has eigenvalues ``≥ 1``, so its Cholesky factorisation cannot fail in exact arithmetic; it is
-    done in float64 whatever the input dtype, so that a large collision metric (``‖M‖`` ~ 1e4 and more next to an
-    obstacle) cannot break it by float32 rounding.  ``Σ⁻¹ = D⁻¹ A D⁻¹`` is never inverted explicitly: with the
-    reversal permutation ``J``, ``chol(J A J) = K`` gives ``A = U Uᵀ`` with the upper factor ``U = J K J``, so
-    ``A⁻¹ = U⁻ᵀ U⁻¹`` and ``L = D U⁻ᵀ`` is lower triangular (one triangular solve, as torch's own
-    precision → scale_tril conversion).  Differentiable in ``scale`` and ``metric``.
+    done in float64 whatever the input dtype, so that float32 rounding of a large collision metric cannot break
+    it (door states reach eigenvalues ~2e2 next to obstacles; tests/test_metric.py factorises 1e6).
+    ``Σ⁻¹ = D⁻¹ A D⁻¹`` is never inverted explicitly: with the reversal permutation ``J``, ``chol(J A J) = K``
+    gives ``A = U Uᵀ`` with the upper factor ``U = J K J``, so ``A⁻¹ = U⁻ᵀ U⁻¹`` and ``L = D U⁻ᵀ`` is lower
+    triangular (one triangular solve, as torch's own precision → scale_tril conversion).  Differentiable in
+    ``scale`` and ``metric``.
     """
     n = metric.shape[-1]
     a = 0.5 * (metric + metric.transpose(-1, -2)).to(torch.float64) / float(metric_scale)
