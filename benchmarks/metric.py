@@ -6,7 +6,9 @@ summed, then ``backward()`` (ClipPPOLoss re-scores the stored actions exactly so
 * ``mlp`` — trainers/models.py's actor (2 × 64 tanh MLP → TanhNormal over the 12-D VICES action);
 * ``structured`` — the 2 × 64 tanh trunk with VICES and metric heads, the RMP-VICES tree with learned metrics
   (33 control points × 2 spheres + 1 plane, joint limits, joint damping; the TrajFollowEnv scene) → Normal
-  over ``q̈``; the gradient flows through the tree into the metric head.
+  over ``q̈``; the gradient flows through the tree into the metric head;
+* ``structured_metric_noise`` — the same with the trainer's default exploration for ``rmp_vices_metric_grad``
+  (``noise: metric``: a full-covariance Normal shaped by the tree's root metric, ``init_std`` 10).
 
 Batches are synthetic but valid: joint states, EE poses and obstacles from :func:`rmp_torch.scenes.random_context`
 (2 spheres, 1 plane, as TrajFollowEnv), a normal observation of the env's size (29), actions sampled from each
@@ -15,7 +17,8 @@ both actors alternate within each repeat; best and median of the repeats are kep
 
     python benchmarks/metric.py [--quick] [--sizes 256,1024,4096] [--repeats 5]
 
-Last line: JSON with ``grad_actor_over_mlp_b{B}`` (structured / mlp time ratio), ``{kind}_fwd_bwd_us_per_sample_b{B}``
+Last line: JSON with ``grad_actor_over_mlp_b{B}`` (structured / mlp time ratio), ``grad_actor_metric_noise_over_mlp_b{B}``,
+the same from process CPU time (``_cpu``: robust when other jobs share the cores), ``{kind}_fwd_bwd_us_per_sample_b{B}``
 (best; ``_median`` too) and ``sizes``; ``--quick`` (< 60 s) runs B = 4096 only, with 2 repeats (``"quick": true``).
 """
 
@@ -42,7 +45,7 @@ from trainers.models import make_actor  # noqa: E402
 from trainers.structured import StructuredRMPPolicy, make_structured_actor  # noqa: E402
 
 OBS_SIZE = 29  # TrajFollowEnv's observation
-KINDS = ("mlp", "structured")
+KINDS = ("mlp", "structured", "structured_metric_noise")
 
 
 def make_batch(robot, batch: int, seed: int = 0) -> TensorDict:
@@ -70,16 +73,18 @@ def make_actors(robot) -> dict[str, torch.nn.Module]:
     torch.manual_seed(0)
     model_cfg = OmegaConf.create({"hidden": [64, 64], "actor_init_gain": 1.0, "scale_lb": 1e-8})
     mlp = make_actor(OBS_SIZE, Composite(action=Bounded(-1.0, 1.0, shape=(12,))), model_cfg)
-    structured = make_structured_actor(StructuredRMPPolicy(OBS_SIZE, robot), Composite(action=Unbounded(shape=(robot.dof,))))
-    return {"mlp": mlp, "structured": structured}
+    spec = Composite(action=Unbounded(shape=(robot.dof,)))
+    structured = make_structured_actor(StructuredRMPPolicy(OBS_SIZE, robot), spec)
+    metric_noise = make_structured_actor(StructuredRMPPolicy(OBS_SIZE, robot, noise="metric", init_std=10.0), spec)
+    return {"mlp": mlp, "structured": structured, "structured_metric_noise": metric_noise}
 
 
-def fwd_bwd(actor: torch.nn.Module, td: TensorDict) -> float:
-    """Seconds for ``get_dist → log_prob(stored action).sum() → backward`` on ``td``."""
+def fwd_bwd(actor: torch.nn.Module, td: TensorDict) -> tuple[float, float]:
+    """Wall and process-CPU seconds for ``get_dist → log_prob(stored action).sum() → backward`` on ``td``."""
     actor.zero_grad(set_to_none=True)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     actor.get_dist(td).log_prob(td["action"]).sum().backward()
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
 def main() -> None:
@@ -100,20 +105,29 @@ def main() -> None:
         batches = {}
         for kind, actor in actors.items():
             with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-                batches[kind] = actor(base.clone()).exclude("loc", "scale", "action_log_prob")  # stored actions
+                batches[kind] = actor(base.clone()).exclude("loc", "scale", "action_log_prob", "rmp_metric")  # stored actions
             fwd_bwd(actor, batches[kind])  # warm-up
         samples: dict[str, list[float]] = {kind: [] for kind in KINDS}
+        cpu: dict[str, list[float]] = {kind: [] for kind in KINDS}
         for _ in range(args.repeats):
             for kind in KINDS:
-                samples[kind].append(fwd_bwd(actors[kind], batches[kind]))
+                wall, used = fwd_bwd(actors[kind], batches[kind])
+                samples[kind].append(wall)
+                cpu[kind].append(used)
         best = {kind: min(v) for kind, v in samples.items()}
+        best_cpu = {kind: min(v) for kind, v in cpu.items()}
         median = {kind: sorted(v)[len(v) // 2] for kind, v in samples.items()}
         for kind in KINDS:
             out[f"{kind}_fwd_bwd_us_per_sample_b{b}"] = round(1e6 * best[kind] / b, 2)
             out[f"{kind}_fwd_bwd_us_per_sample_b{b}_median"] = round(1e6 * median[kind] / b, 2)
         out[f"grad_actor_over_mlp_b{b}"] = round(best["structured"] / best["mlp"], 1)
+        out[f"grad_actor_metric_noise_over_mlp_b{b}"] = round(best["structured_metric_noise"] / best["mlp"], 1)
+        out[f"grad_actor_over_mlp_b{b}_cpu"] = round(best_cpu["structured"] / best_cpu["mlp"], 1)
+        out[f"grad_actor_metric_noise_over_mlp_b{b}_cpu"] = round(best_cpu["structured_metric_noise"] / best_cpu["mlp"], 1)
         print(
-            f"B={b:5d}  fwd+bwd s  mlp {best['mlp']:.4f}  structured {best['structured']:.4f}  (ratio {out[f'grad_actor_over_mlp_b{b}']})",
+            f"B={b:5d}  fwd+bwd s  mlp {best['mlp']:.4f}  structured {best['structured']:.4f}  metric noise"
+            f" {best['structured_metric_noise']:.4f}  (ratio {out[f'grad_actor_over_mlp_b{b}']},"
+            f" {out[f'grad_actor_metric_noise_over_mlp_b{b}']}; CPU {out[f'grad_actor_over_mlp_b{b}_cpu']})",
             flush=True,
         )
     out["sizes"] = sizes
