@@ -191,10 +191,14 @@ def scripted_action(scene_set: SceneSet, stiffness: float) -> torch.Tensor:
     return torch.as_tensor(action, dtype=env.float_dtype)
 
 
-def run_set(scene_set: SceneSet, controller: str, steps: int, stiffness: float, record_path: bool = False) -> dict:
-    """Run one scene set under one controller; per-scene outcome counts (each scene ends at its first event)."""
+def run_set(
+    scene_set: SceneSet, controller: str, steps: int, stiffness: float, record_path: bool = False, tree_options: dict | None = None
+) -> dict:
+    """Run one scene set under one controller; per-scene outcome counts (each scene ends at its first event).
+
+    ``tree_options``: ``build_rmp_vices_tree`` options over the defaults for RMP-VICES (``--tree-options``)."""
     base = scene_set.env
-    env = controlled_env(base, controller)
+    env = controlled_env(base, controller, **({"tree_options": tree_options} if controller == "rmp_vices" and tree_options else {}))
     n = base.num_envs
     td: TensorDictBase = base.current_state()
     active = torch.ones(n, dtype=torch.bool)
@@ -317,7 +321,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=2026)
     parser.add_argument("--period", type=int, default=10, choices=(2, 4, 10), help="control period, ms (default: the env's 10 ms)")
     parser.add_argument("--png", default="docs/safety_paths.png", help="EE-path picture ('' to skip)")
+    parser.add_argument("--tree-options", default="", help="JSON: RMP-VICES tree options over the defaults")
     args = parser.parse_args()
+    tree_options = json.loads(args.tree_options) if args.tree_options else None
     if args.quick:
         args.scenes, args.steps = 12, 30
     torch.set_num_threads(1)
@@ -330,7 +336,7 @@ def main() -> None:
         for controller in CONTROLLERS:
             scene_set = make_set(name, args.scenes, args.seed + 101 * k, args.steps, args.period)
             record = name == "reach_through" and bool(args.png)
-            res = run_set(scene_set, controller, args.steps, args.stiffness, record_path=record)
+            res = run_set(scene_set, controller, args.steps, args.stiffness, record_path=record, tree_options=tree_options)
             if record:
                 paths[controller] = res["path"]
                 paths[controller + "_collided"] = res["collided"]

@@ -33,7 +33,7 @@ from trainers.config import compose_config  # noqa: E402
 from trainers.ppo import PPOTrainer  # noqa: E402
 
 
-def measure(num_envs: int, batches: int, frames_per_batch: int, controller: str) -> dict[str, float]:
+def measure(num_envs: int, batches: int, frames_per_batch: int, controller: str, compile_tree: bool = True) -> dict[str, float]:
     """Train ``batches`` batches at ``num_envs``; frames/s and the collection / optimisation split."""
     with tempfile.TemporaryDirectory() as tmp:
         overrides = [
@@ -45,6 +45,7 @@ def measure(num_envs: int, batches: int, frames_per_batch: int, controller: str)
             "logger.backend=none",
             "logger.progress=false",
             f"run_dir={tmp}",
+            f"env.compile_tree={str(compile_tree).lower()}",
         ]
         trainer = PPOTrainer(compose_config("train", overrides))
         cpu_marks = [time.process_time()]
@@ -72,6 +73,7 @@ def main() -> None:
     parser.add_argument("--batches", type=int, default=None, help="batches per N (default 3; >= 2: the first is not counted)")
     parser.add_argument("--frames-per-batch", type=int, default=None, help="default 4096 (the paper's)")
     parser.add_argument("--controller", default="rmp_vices", choices=["rmp_vices", "vices"])
+    parser.add_argument("--eager-baseline", action="store_true", help="also run N = the fastest with env.compile_tree=false")
     args = parser.parse_args()
     sizes = args.num_envs or ([64] if args.quick else [16, 32, 64])
     batches = args.batches or 3
@@ -105,6 +107,13 @@ def main() -> None:
         seconds=time.perf_counter() - start,
         torch_threads=torch.get_num_threads(),  # as the trainer set it (configs/train.yaml: torch_threads)
     )
+    if args.eager_baseline:
+        eager = measure(best, batches, frames_per_batch, args.controller, compile_tree=False)
+        results["frames_per_s_eager"] = eager[f"frames_per_s_n{best}"]
+        results["collection_frames_per_s_eager"] = eager[f"collection_frames_per_s_n{best}"]
+        results["compiled_over_eager_frames_per_s"] = results["frames_per_s"] / results["frames_per_s_eager"]
+        eager_fps, eager_collect = results["frames_per_s_eager"], results["collection_frames_per_s_eager"]
+        print(f"eager tree: {eager_fps:7.1f} frames/s   collection {eager_collect:7.1f} frames/s")
     print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in results.items()}))
 
 
