@@ -13,7 +13,7 @@
 set -euo pipefail
 BATCHES=${BATCHES:-40}
 OUTPUT=${OUTPUT:-results}
-TRAJ_SEEDS=${TRAJ_SEEDS:-0 1 2}
+TRAJ_SEEDS=${TRAJ_SEEDS-0 1 2}  # set but empty: no traj runs
 run() {
   python -m trainers train task="$1" controller="$2" seed="$3" collector.batches="$BATCHES" logger.progress=false output_dir="$OUTPUT"
 }
