@@ -9,3 +9,26 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("RL_WARNINGS", "0")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+
+@pytest.fixture
+def one_thread():
+    """One torch thread for the test (the trainer's setting; small ops stall with 2 threads on a shared machine)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def assert_same_training_state(straight, resumed) -> None:
+    """Two ``PPOTrainer`` s hold bit-identical actor, critic and optimiser state (exact-resume checks)."""
+    for module in ("actor", "critic"):
+        sa, sb = getattr(straight, module).state_dict(), getattr(resumed, module).state_dict()
+        assert sa.keys() == sb.keys()
+        assert all(torch.equal(sa[k], sb[k]) for k in sa), module
+    for name, x in straight.optim.state_dict()["state"].items():
+        for key, value in x.items():
+            assert torch.equal(value, resumed.optim.state_dict()["state"][name][key]), (name, key)

@@ -42,12 +42,7 @@ from trainers.structured import (
 DT = torch.float64
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 def make_base(num_envs: int = 2, seed: int = 0, **kwargs) -> TrajFollowEnv:

@@ -18,6 +18,7 @@ from contextlib import redirect_stdout
 
 import pytest
 import torch
+from conftest import assert_same_training_state
 from torchrl.data import Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -37,12 +38,7 @@ TINY += ["checkpoint.every=1", "logger.progress=false"]
 METRIC_HEAD = ("module.0.module.metric_head.weight", "module.0.module.metric_head.bias")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
 
 
 class Killed(Exception):
@@ -133,13 +129,7 @@ def test_resume_is_exact(tmp_path):
     resumed = PPOTrainer(compose_config("train", [*TINY, f"run_dir={tmp_path / 'b'}"]))
     resumed.train()
     assert len(resumed.state.history) == 1 and resumed.state.updates == straight.state.updates == 8
-    for module in ("actor", "critic"):
-        sa, sb = getattr(straight, module).state_dict(), getattr(resumed, module).state_dict()
-        assert sa.keys() == sb.keys()
-        assert all(torch.equal(sa[k], sb[k]) for k in sa), module
-    for name, x in straight.optim.state_dict()["state"].items():
-        for key, value in x.items():
-            assert torch.equal(value, resumed.optim.state_dict()["state"][name][key]), (name, key)
+    assert_same_training_state(straight, resumed)
     # every trainable parameter moved (metric head included), so the comparison is not of two initialisations
     trained_params = dict(straight.loss.named_parameters())
     assert len(fresh) > 0 and all(not torch.equal(trained_params[n], p) for n, p in fresh.items())

@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import assert_same_training_state
 from tensordict import TensorDict
 
 from trainers.cli import main
@@ -150,13 +151,7 @@ def test_resume_is_exact(runs):
     for name in a:
         assert torch.equal(a[name], b[name]), name
     # the modules the collector runs and the checkpoint saves are the ones the loss updated
-    for module in ("actor", "critic"):
-        sa, sb = getattr(straight, module).state_dict(), getattr(resumed, module).state_dict()
-        assert sa.keys() == sb.keys()
-        assert all(torch.equal(sa[k], sb[k]) for k in sa), module
-    for name, x in straight.optim.state_dict()["state"].items():
-        for key, value in x.items():
-            assert torch.equal(value, resumed.optim.state_dict()["state"][name][key]), (name, key)
+    assert_same_training_state(straight, resumed)
     assert torch.equal(
         straight.obs_norm_state["_extra_state"]["loc.-|-.observation"], resumed.obs_norm_state["_extra_state"]["loc.-|-.observation"]
     )
