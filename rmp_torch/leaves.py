@@ -260,6 +260,11 @@ class JointLimit(Leaf):
         limited: ``[n]`` bool.
         margin: the leaf acts on the soft range ``[l + margin, u − margin]`` (rad), so that its metric
             peaks before a joint reaches an env's joint-limit event margin.
+        nu_b: barrier gain (1/s²): beyond the soft range the acceleration gains ``ν_b (clamp(q, l', u') − q)``,
+            pushing the joint back; 0 inside it.  Default 0 (the published leaf).  Why: the published
+            leaf only damps (ν_p ≈ 0), so a persistent external torque (contact, not modelled by the
+            tree) walks a joint through its metric; a mid-range pull (large ν_p) fixes that but fights
+            the task everywhere (RESULTS.md, BENCHMARKS.md).
     """
 
     def __init__(
@@ -274,6 +279,7 @@ class JointLimit(Leaf):
         b_min: float = 1e-3,
         curvature: bool = False,
         margin: float = 0.0,
+        nu_b: float = 0.0,
     ) -> None:
         super().__init__()
         limited = torch.as_tensor(limited, dtype=torch.bool)
@@ -288,6 +294,7 @@ class JointLimit(Leaf):
         self.sigma = _constant(sigma)
         self.nu_p = _constant(nu_p)
         self.nu_d = _constant(nu_d)
+        self.nu_b = _constant(nu_b)
         self.b_min, self.curvature = b_min, curvature
 
     def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
@@ -305,6 +312,7 @@ class JointLimit(Leaf):
         bc = b + self.b_min
         metric = lam / bc**2
         accel = self.nu_p.to(q) * (0.5 * (lower + upper) - q) - self.nu_d.to(q) * qd
+        accel = accel + self.nu_b.to(q) * (torch.minimum(torch.maximum(q, lower), upper) - q)  # 0 inside the soft range
         keep = self.limited.to(q.device)
         metric = torch.where(keep, metric, torch.zeros_like(metric))
         accel = torch.where(keep, accel, torch.zeros_like(accel))

@@ -450,3 +450,21 @@ def test_joint_limit_margin_is_a_shifted_range() -> None:
         torch.testing.assert_close(a, b)
     with pytest.raises(ValueError, match="margin"):
         JointLimit(lower, upper, limited, margin=2.5)
+
+
+def test_joint_limit_barrier_pushes_back_only_beyond_the_soft_range() -> None:
+    """``nu_b``: ``a += ν_b (clamp(q, l', u') − q)`` on limited joints, with ``[l', u']`` the soft range; metric unchanged."""
+    rng = np.random.default_rng(11)
+    q = rng.uniform(-2.5, 3.5, size=(64, 1, 4))  # inside and outside the ranges
+    qd = rng.normal(scale=0.3, size=(64, 1, 4))
+    state = _state(torch.tensor(q), torch.tensor(qd))
+    margin, nu_b = 0.25, 40.0
+    plain = _jl(lam=0.0625, sigma=0.25, nu_d=0.375, margin=margin)(state, {})
+    barrier = _jl(lam=0.0625, sigma=0.25, nu_d=0.375, margin=margin, nu_b=nu_b)(state, {})
+    lo = np.where(LIMITED, np.asarray(LOWER) + margin, 0.0)
+    hi = np.where(LIMITED, np.asarray(UPPER) - margin, 1.0)
+    expected = np.where(LIMITED, nu_b * (np.clip(q, lo, hi) - q), 0.0)
+    np.testing.assert_allclose((barrier.accel - plain.accel).numpy(), expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(barrier.metric.numpy(), plain.metric.numpy())
+    outside = (q < lo) | (q > hi)
+    assert (outside & np.asarray(LIMITED)).any() and (~outside & np.asarray(LIMITED)).any()  # both cases drawn
