@@ -3,7 +3,7 @@ whole Jaco RMP-VICES tree.
 
 Inputs checked: ``q``, ``q̇``, base pose, goal pose (position and the 9 entries of the goal rotation
 matrix, treated as free inputs), stiffness, obstacles (sphere centres and radii, plane points and
-normals) and the leaf parameters (``CollisionDamper.eta``, ``JointLimit.lam/sigma/nu_p/nu_d``; they
+normals) and the leaf parameters (``CollisionDamper.eta``, ``JointLimit.lam/sigma/nu_p/nu_d/nu_b``; they
 are ``nn.Parameter`` with ``requires_grad=False``, so they are passed functionally through
 :func:`torch.func.functional_call`).
 
@@ -365,11 +365,16 @@ def _joint_limit(curvature: bool) -> JointLimit:
         sigma=0.4,
         nu_p=2.0,
         nu_d=1.5,
+        nu_b=3.0,
+        margin=JOINT_LIMIT_MARGIN,
         curvature=curvature,
     )
 
 
-_JOINT_LIMIT_PARAMS = ("lam", "sigma", "nu_p", "nu_d")
+_JOINT_LIMIT_PARAMS = ("lam", "sigma", "nu_p", "nu_d", "nu_b")
+#: Soft-range margin (rad) of the tested joint-limit leaves: joint 4 sits 0.65 rad above its lower limit at
+#: home, so with ``_q()``'s ±0.3 rad some samples lie beyond the soft range, where the barrier ``nu_b`` acts.
+JOINT_LIMIT_MARGIN = 0.75
 
 
 @pytest.mark.parametrize("curvature", [False, True], ids=["plain", "curvature"])
@@ -486,7 +491,7 @@ _CONTEXT_INPUTS = (
 
 
 def _tree(curvature: bool):
-    joint_limit = {"lam": 0.5, "sigma": 0.4, "nu_p": 2.0, "nu_d": 1.5, "curvature": curvature}
+    joint_limit = {"lam": 0.5, "sigma": 0.4, "nu_p": 2.0, "nu_d": 1.5, "nu_b": 3.0, "margin": JOINT_LIMIT_MARGIN, "curvature": curvature}
     return build_rmp_vices_tree(_robot(), collision={"eta": 7.0, "curvature": curvature}, joint_limit=joint_limit, max_accel=None)
 
 
