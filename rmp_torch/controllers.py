@@ -2,12 +2,13 @@
 
 * :func:`scale_vices_action` — the 12-dim action in ``[−1, 1]`` → :class:`VICESCommand`;
 * :func:`goal_from_command` — the goal pose held for one agent step: ``x_g = x + Δp``,
-  ``R_g = Exp(Δr) R`` (world frame, left multiplication);
+  ``R_g = Exp(Δr) R`` (world frame, left multiplication); :func:`goal_command` chains both;
 * :func:`vices_torques` — VICES / robosuite operational-space impedance control with a
   null-space posture term, clipped to the actuator limits (:func:`vices_terms` gives the parts);
 * :func:`vices_from_state` — the same from an env's ``("robot", …)`` state, kinematics computed
   with :mod:`rmp_torch.kinematics`;
-* :func:`rmp_vices_torques` — an RMP tree's ``q̈`` turned into torques ``τ = M q̈ + b``.
+* :func:`rmp_vices_torques` — an RMP tree's ``q̈`` turned into torques ``τ = M q̈ + b``
+  (:func:`inverse_dynamics_torque`).
 
 What VICES does in task space (the identity ``tests/test_controllers.py`` checks).  With
 ``A = J M⁻¹ Jᵀ`` (6×6, ``J = [J_p; J_ω]``), the wrench ``w = [F; Mr]`` and ``Λ_d = blockdiag(Λ_pos,
@@ -128,6 +129,29 @@ def goal_from_command(ee_position: Tensor, ee_rotation: Tensor, command: VICESCo
     goal_position = ee_position + command.delta_position
     goal_rotation = axis_angle_to_matrix(command.delta_rotation.to(ee_rotation)) @ ee_rotation
     return goal_position, goal_rotation
+
+
+def goal_command(
+    action: Tensor,
+    ee_position: Tensor,
+    ee_rotation: Tensor,
+    position_scale: float = POSITION_SCALE,
+    rotation_scale: float = ROTATION_SCALE,
+    stiffness_range: tuple[float, float] = STIFFNESS_RANGE,
+) -> dict[str, Tensor]:
+    """The command one VICES action holds for an agent step (:func:`scale_vices_action`, then :func:`goal_from_command`).
+
+    Returns the attractors' context entries ``goal_position [*B, 3]``, ``goal_rotation [*B, 3, 3]``,
+    ``stiffness_position [*B, 3]`` and ``stiffness_rotation [*B, 3]`` (1/s²), in ``ee_position``'s dtype.
+    """
+    cmd = scale_vices_action(action.to(ee_position.dtype), position_scale, rotation_scale, stiffness_range)
+    goal_position, goal_rotation = goal_from_command(ee_position, ee_rotation, cmd)
+    return {
+        "goal_position": goal_position,
+        "goal_rotation": goal_rotation,
+        "stiffness_position": cmd.stiffness_position,
+        "stiffness_rotation": cmd.stiffness_rotation,
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -434,6 +458,11 @@ def rmp_vices_torques(
     n = q.shape[-1]
     check_tensor("mass_matrix", mass_matrix, (n, n), q.shape[:-1])
     check_tensor("bias", bias, (n,), q.shape[:-1])
-    torque = (mass_matrix @ qdd[..., None])[..., 0] + bias
-    clipped, fraction = clip_torques(torque, torque_limits)
+    clipped, fraction = clip_torques(inverse_dynamics_torque(mass_matrix, qdd, bias), torque_limits)
     return clipped, fraction, qdd
+
+
+def inverse_dynamics_torque(mass_matrix: Tensor, qdd: Tensor, bias: Tensor) -> Tensor:
+    """``τ = M_q q̈ + b`` (unclipped, N·m): ``mass_matrix [*B, n, n]``, ``qdd [*B, n]`` (rad/s², cast to ``M``'s
+    dtype), ``bias [*B, n]`` (Coriolis, centrifugal and gravity)."""
+    return (mass_matrix @ qdd.to(mass_matrix.dtype)[..., None])[..., 0] + bias

@@ -56,8 +56,8 @@ from rmp_torch.controllers import (
     ROTATION_SCALE,
     SINGULAR_CUTOFF,
     clip_torques,
-    goal_from_command,
-    scale_vices_action,
+    goal_command,
+    inverse_dynamics_torque,
     vices_terms_from_state,
 )
 from rmp_torch.kinematics import SerialKinematics
@@ -128,8 +128,11 @@ class ControllerTransform(Transform):
     invertible = True
     #: trailing size of the agent's action
     action_size: int = VICES_ACTION_SIZE
-    #: the held command entries written on the first tick of an agent step
+    #: the held command entries written on the first tick of an agent step (the first one present in the
+    #: tensordict marks a later tick of a held step)
     command_keys: tuple[tuple[str, str], ...] = GOAL_KEYS
+    #: what the agent's action is, for error messages
+    action_label: str = "VICES action"
 
     def __init__(
         self,
@@ -151,6 +154,8 @@ class ControllerTransform(Transform):
         self.position_scale, self.rotation_scale = position_scale, rotation_scale
         self.stiffness_range = stiffness_range
         self._warned_buffer = False
+        # built once (float64, exact): each tick only casts it to the torques' dtype and device
+        self._torque_limits = torch.as_tensor(self.robot.torque_limits, dtype=torch.float64)
 
     # ---- the controller ------------------------------------------------------------------------
     def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
@@ -187,15 +192,11 @@ class ControllerTransform(Transform):
         return {k: v.to(dtype) for k, v in state.items()}
 
     def command_from_action(self, action: Tensor, state: dict[str, Tensor]) -> dict[str, Tensor]:
-        """The held command of one agent step: goal pose from the current EE pose and ``action [*B, 12]``."""
-        cmd = scale_vices_action(action.to(state["q"].dtype), self.position_scale, self.rotation_scale, self.stiffness_range)
-        goal_position, goal_rotation = goal_from_command(state["ee_position"], state["ee_rotation"], cmd)
-        return {
-            "goal_position": goal_position,
-            "goal_rotation": goal_rotation,
-            "stiffness_position": cmd.stiffness_position,
-            "stiffness_rotation": cmd.stiffness_rotation,
-        }
+        """The held command of one agent step: goal pose from the current EE pose and ``action [*B, 12]``
+        (:func:`rmp_torch.controllers.goal_command`), keyed by the last part of :attr:`command_keys`."""
+        return goal_command(
+            action, state["ee_position"], state["ee_rotation"], self.position_scale, self.rotation_scale, self.stiffness_range
+        )
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self._in_replay_buffer():
@@ -205,17 +206,16 @@ class ControllerTransform(Transform):
             return tensordict
         state = self._read_state(tensordict)
         out_dtype = tensordict.get((self.robot_key, "q")).dtype
-        if tensordict.get(GOAL_KEYS[0], None) is not None:  # a later tick of a held agent step
+        if tensordict.get(self.command_keys[0], None) is not None:  # a later tick of a held agent step
             command = {key[-1]: tensordict.get(key).to(state["q"].dtype) for key in self.command_keys}
         else:
             action = _get(tensordict, self.action_key, type(self).__name__)
-            check_tensor(f"'{self.action_key}' (VICES action)", action, (self.action_size,))
+            check_tensor(f"'{self.action_key}' ({self.action_label})", action, (self.action_size,))
             command = self.command_from_action(action, state)
             for key in self.command_keys:
                 tensordict.set(key, command[key[-1]])
         torque = self.torques(state, command)
-        limits = torch.as_tensor(self.robot.torque_limits, dtype=torque.dtype, device=torque.device)
-        clipped, fraction = clip_torques(torque, limits)
+        clipped, fraction = clip_torques(torque, self._torque_limits.to(torque))
         tensordict.set(self.action_key, clipped.to(out_dtype))
         tensordict.set(CLIPPED_KEY, fraction[..., None].to(out_dtype))
         return tensordict
@@ -384,7 +384,7 @@ class RMPVICESTransform(ControllerTransform):
             context[key] = state[key]
         context["base_position"], context["base_rotation"] = state["base_position"], state["base_rotation"]
         qdd = self.tree(state["q"], state["qd"], context).qdd
-        return (state["mass_matrix"] @ qdd[..., None])[..., 0] + state["bias"]
+        return inverse_dynamics_torque(state["mass_matrix"], qdd, state["bias"])
 
 
 class AgentRateTransform(Transform):

@@ -53,14 +53,13 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import ExplorationType
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor
 
-from rmp_torch.checks import check_tensor
-from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE, clip_torques, goal_from_command, scale_vices_action
+from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE, goal_command, inverse_dynamics_torque
 from rmp_torch.metric import COLLISION_SCALE, DIAGONAL_SCALE, METRIC_ACTION_SIZE, OFF_DIAGONAL_SCALE, scale_metric_action
 from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.scenes import STIFFNESS_RANGE
-from rmp_torch.transforms import CLIPPED_KEY, DEFAULT_TREE_OPTIONS, HELD_ACCELERATION_KEY, VICES_ACTION_SIZE, ControllerTransform
+from rmp_torch.transforms import DEFAULT_TREE_OPTIONS, HELD_ACCELERATION_KEY, VICES_ACTION_SIZE, ControllerTransform
 
 #: State entries the policy reads (besides ``"observation"``): robot state and scene, as the env writes them.
 POLICY_ROBOT_KEYS = ("q", "qd", "ee_position", "ee_rotation", "base_position", "base_rotation")
@@ -84,6 +83,7 @@ class InverseDynamicsTransform(ControllerTransform):
     """
 
     command_keys = (HELD_ACCELERATION_KEY,)
+    action_label = "joint acceleration"
 
     def __init__(self, robot: SerialRobot | None = None, *, action_key: str = "action", robot_key: str = "robot") -> None:
         super().__init__(robot, action_key=action_key, robot_key=robot_key)
@@ -93,24 +93,15 @@ class InverseDynamicsTransform(ControllerTransform):
         robot = tensordict.get(self.robot_key, None)
         if robot is None or robot.get("mass_matrix", None) is None or robot.get("bias", None) is None:
             raise KeyError(f"InverseDynamicsTransform needs ('{self.robot_key}', 'mass_matrix') and ('{self.robot_key}', 'bias')")
-        return {"mass_matrix": robot.get("mass_matrix"), "bias": robot.get("bias")}
+        # q only sets the dtypes (ControllerTransform holds the command and writes the torques in q's dtype)
+        return {k: robot.get(k) for k in ("q", "mass_matrix", "bias")}
 
-    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self._in_replay_buffer():
-            return tensordict
-        state = self._read_state(tensordict)
-        qdd = tensordict.get(HELD_ACCELERATION_KEY, None)
-        if qdd is None:  # first tick of an agent step: the agent's action
-            qdd = tensordict.get(self.action_key)
-            check_tensor(f"'{self.action_key}' (joint acceleration)", qdd, (self.action_size,))
-            tensordict.set(HELD_ACCELERATION_KEY, qdd)
-        mass, bias = state["mass_matrix"], state["bias"]
-        torque = (mass @ qdd.to(mass.dtype)[..., None])[..., 0] + bias
-        limits = torch.as_tensor(self.robot.torque_limits, dtype=torque.dtype, device=torque.device)
-        clipped, fraction = clip_torques(torque, limits)
-        tensordict.set(self.action_key, clipped)
-        tensordict.set(CLIPPED_KEY, fraction[..., None].to(torque.dtype))
-        return tensordict
+    def command_from_action(self, action: Tensor, state: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The held command is the agent's ``q̈`` itself."""
+        return {HELD_ACCELERATION_KEY[-1]: action}
+
+    def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
+        return inverse_dynamics_torque(state["mass_matrix"], command[HELD_ACCELERATION_KEY[-1]], state["bias"])
 
     def transform_action_spec(self, action_spec: Composite) -> Composite:
         torque_spec = action_spec[self.action_key]
@@ -238,13 +229,10 @@ class StructuredRMPPolicy(nn.Module):
 
     def tree_context(self, vices: Tensor, metric: Tensor, state: dict[str, Tensor]) -> dict[str, Tensor]:
         """The tree's context from the agent's command and the state (goal pose as ``RMPVICESTransform``)."""
-        cmd = scale_vices_action(vices, self.position_scale, self.rotation_scale, self.stiffness_range)
-        goal_position, goal_rotation = goal_from_command(state["ee_position"], state["ee_rotation"], cmd)
         context = {
-            "goal_position": goal_position,
-            "goal_rotation": goal_rotation,
-            "stiffness_position": cmd.stiffness_position,
-            "stiffness_rotation": cmd.stiffness_rotation,
+            **goal_command(
+                vices, state["ee_position"], state["ee_rotation"], self.position_scale, self.rotation_scale, self.stiffness_range
+            ),
             "base_position": state["base_position"],
             "base_rotation": state["base_rotation"],
             **scale_metric_action(metric, *self.metric_scales).as_context(),
