@@ -87,7 +87,50 @@ def orientation_error(rotation: Tensor, goal: Tensor) -> Tensor:
     return 0.5 * cross(rotation.transpose(-1, -2), goal.transpose(-1, -2)).sum(-2)
 
 
-class ImpedanceAttractor(Leaf):
+class _Attractor(Leaf):
+    """What the two attractors share: context keys, critical damping, identity-or-context metric.
+
+    Subclasses set ``goal_shape`` (trailing shape of the goal entry) and implement :meth:`task_error`;
+    ``a = K_p · error − K_d ẋ`` with ``K_d = 2ζ√K_p``, ``M = w I₃`` or the context metric.
+    """
+
+    goal_shape: tuple[int, ...] = (3,)
+
+    def __init__(
+        self,
+        goal_key: str,
+        stiffness_key: str,
+        damping_ratio: float = 1.0,
+        weight: float = 1.0,
+        metric_key: str | None = None,
+    ) -> None:
+        super().__init__()
+        self.goal_key, self.stiffness_key = goal_key, stiffness_key
+        self.damping_ratio, self.weight = damping_ratio, weight
+        self.metric_key = metric_key
+
+    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
+        spec: dict[str, tuple[int | str | None, ...]] = {self.goal_key: self.goal_shape, self.stiffness_key: (3,)}
+        if self.metric_key is not None:
+            spec[self.metric_key] = (3, 3)
+        return spec
+
+    def optional_context(self) -> set[str]:
+        return set() if self.metric_key is None else {self.metric_key}
+
+    def task_error(self, x: Tensor, goal: Tensor) -> Tensor:
+        """``[B, 1, 3]`` error toward the goal (``goal`` with a singleton point axis)."""
+        raise NotImplementedError
+
+    def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
+        goal = context[self.goal_key][:, None]
+        kp = context[self.stiffness_key][:, None, :]
+        accel = kp * self.task_error(state.x, goal) - critical_damping(kp, self.damping_ratio) * state.xd
+        metric = _context_metric(context, self.metric_key, accel)
+        return LeafOutput(accel, torch.full_like(accel, self.weight) if metric is None else metric)
+
+
+class ImpedanceAttractor(_Attractor):
     """Position impedance, paper eq. 3: ``a = K_p (x_g − x) − K_d ẋ``, ``M = w I₃``.
 
     Context: ``goal [B, 3]`` (m, world), ``stiffness [B, 3]`` (diagonal ``K_p``, 1/s²).
@@ -97,6 +140,8 @@ class ImpedanceAttractor(Leaf):
     the acceleration does not change.  ``metric_key`` is optional context (absent: ``w I₃``).
     """
 
+    goal_shape = (3,)
+
     def __init__(
         self,
         goal_key: str = "goal_position",
@@ -105,34 +150,20 @@ class ImpedanceAttractor(Leaf):
         weight: float = 1.0,
         metric_key: str | None = None,
     ) -> None:
-        super().__init__()
-        self.goal_key, self.stiffness_key = goal_key, stiffness_key
-        self.damping_ratio, self.weight = damping_ratio, weight
-        self.metric_key = metric_key
+        super().__init__(goal_key, stiffness_key, damping_ratio, weight, metric_key)
 
-    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
-        spec: dict[str, tuple[int | str | None, ...]] = {self.goal_key: (3,), self.stiffness_key: (3,)}
-        if self.metric_key is not None:
-            spec[self.metric_key] = (3, 3)
-        return spec
-
-    def optional_context(self) -> set[str]:
-        return set() if self.metric_key is None else {self.metric_key}
-
-    def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
-        goal = context[self.goal_key][:, None, :]
-        kp = context[self.stiffness_key][:, None, :]
-        accel = kp * (goal - state.x) - critical_damping(kp, self.damping_ratio) * state.xd
-        metric = _context_metric(context, self.metric_key, accel)
-        return LeafOutput(accel, torch.full_like(accel, self.weight) if metric is None else metric)
+    def task_error(self, x: Tensor, goal: Tensor) -> Tensor:
+        return goal - x
 
 
-class OrientationAttractor(Leaf):
+class OrientationAttractor(_Attractor):
     """Orientation impedance on SO(3), paper eq. 4–5: ``a = K_p e_r(R, R_g) − K_d ω``, ``M = w I₃``.
 
     Context: ``goal [B, 3, 3]`` (rotation matrix, world), ``stiffness [B, 3]`` (1/s²); optional
     ``metric_key`` ``[B, 3, 3]`` (SPD, on the world angular velocity) as in :class:`ImpedanceAttractor`.
     """
+
+    goal_shape = (3, 3)
 
     def __init__(
         self,
@@ -142,26 +173,10 @@ class OrientationAttractor(Leaf):
         weight: float = 1.0,
         metric_key: str | None = None,
     ) -> None:
-        super().__init__()
-        self.goal_key, self.stiffness_key = goal_key, stiffness_key
-        self.damping_ratio, self.weight = damping_ratio, weight
-        self.metric_key = metric_key
+        super().__init__(goal_key, stiffness_key, damping_ratio, weight, metric_key)
 
-    def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
-        spec: dict[str, tuple[int | str | None, ...]] = {self.goal_key: (3, 3), self.stiffness_key: (3,)}
-        if self.metric_key is not None:
-            spec[self.metric_key] = (3, 3)
-        return spec
-
-    def optional_context(self) -> set[str]:
-        return set() if self.metric_key is None else {self.metric_key}
-
-    def forward(self, state: TaskState, context: dict[str, Tensor]) -> LeafOutput:
-        goal = context[self.goal_key][:, None]
-        kp = context[self.stiffness_key][:, None, :]
-        accel = kp * orientation_error(state.x, goal) - critical_damping(kp, self.damping_ratio) * state.xd
-        metric = _context_metric(context, self.metric_key, accel)
-        return LeafOutput(accel, torch.full_like(accel, self.weight) if metric is None else metric)
+    def task_error(self, x: Tensor, goal: Tensor) -> Tensor:
+        return orientation_error(x, goal)
 
 
 class CollisionDamper(Leaf):
