@@ -34,6 +34,7 @@ import time
 os.environ.setdefault("RL_WARNINGS", "0")
 
 import torch  # noqa: E402
+from timing import Interleaved, wall_and_cpu  # noqa: E402
 from torchrl.envs import TransformedEnv  # noqa: E402
 
 from envs import TrajFollowEnv  # noqa: E402
@@ -60,17 +61,17 @@ def make(kind: str, n: int, period_ms: int) -> TransformedEnv:
 
 
 def run(env: TransformedEnv, steps: int) -> tuple[float, float]:
-    """Wall and process-CPU seconds for ``steps`` agent steps after a reset (the reset is not timed).
-
-    The CPU time is the robust figure on a shared machine: everything here runs on one thread (one torch
-    thread, MuJoCo single-threaded), so it excludes the time spent waiting for a core.
-    """
+    """Wall and process-CPU seconds (:func:`timing.wall_and_cpu`) for ``steps`` agent steps after a reset
+    (the reset is not timed)."""
     action = torch.zeros(env.action_spec.shape, dtype=env.action_spec.dtype)
     td = env.reset()
-    start, cpu = time.perf_counter(), time.process_time()
-    for _ in range(steps):
-        td = env.step(td.set("action", action))["next"]
-    return time.perf_counter() - start, time.process_time() - cpu
+
+    def steps_from_reset() -> None:
+        nonlocal td
+        for _ in range(steps):
+            td = env.step(td.set("action", action))["next"]
+
+    return wall_and_cpu(steps_from_reset)
 
 
 def main() -> None:
@@ -102,16 +103,12 @@ def main() -> None:
             run(env, 1)  # warm-up (first-call allocations, kinematics caches; compiles the compiled tree)
             if kind == "rmp_vices_compiled":
                 out[f"compile_s_n{n}"] = round(time.perf_counter() - start, 1)
-        samples: dict[str, list[float]] = {kind: [] for kind in KINDS}
-        cpu: dict[str, list[float]] = {kind: [] for kind in KINDS}
+        timings = Interleaved(KINDS)
         for _ in range(args.repeats):
             for kind, env in envs.items():
                 wall, used = run(env, args.steps)
-                samples[kind].append(wall / args.steps)
-                cpu[kind].append(used / args.steps)
-        best = {kind: min(v) for kind, v in samples.items()}
-        best_cpu = {kind: min(v) for kind, v in cpu.items()}
-        median = {kind: sorted(v)[len(v) // 2] for kind, v in samples.items()}
+                timings.add(kind, wall / args.steps, used / args.steps)
+        best, median, best_cpu = timings.best(), timings.median(), timings.best_cpu()
         for kind in KINDS:
             out[f"agent_steps_per_s_{kind}_n{n}"] = round(n / best[kind], 1)
             out[f"agent_steps_per_s_{kind}_n{n}_median"] = round(n / median[kind], 1)

@@ -28,13 +28,13 @@ import argparse
 import json
 import os
 import platform
-import time
 
 os.environ.setdefault("RL_WARNINGS", "0")
 
 import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
+from timing import Interleaved, wall_and_cpu  # noqa: E402
 from torchrl.data import Bounded, Composite, Unbounded  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 
@@ -82,9 +82,7 @@ def make_actors(robot) -> dict[str, torch.nn.Module]:
 def fwd_bwd(actor: torch.nn.Module, td: TensorDict) -> tuple[float, float]:
     """Wall and process-CPU seconds for ``get_dist → log_prob(stored action).sum() → backward`` on ``td``."""
     actor.zero_grad(set_to_none=True)
-    start, cpu = time.perf_counter(), time.process_time()
-    actor.get_dist(td).log_prob(td["action"]).sum().backward()
-    return time.perf_counter() - start, time.process_time() - cpu
+    return wall_and_cpu(lambda: actor.get_dist(td).log_prob(td["action"]).sum().backward())
 
 
 def main() -> None:
@@ -107,16 +105,11 @@ def main() -> None:
             with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
                 batches[kind] = actor(base.clone()).exclude("loc", "scale", "action_log_prob", "rmp_metric")  # stored actions
             fwd_bwd(actor, batches[kind])  # warm-up
-        samples: dict[str, list[float]] = {kind: [] for kind in KINDS}
-        cpu: dict[str, list[float]] = {kind: [] for kind in KINDS}
+        timings = Interleaved(KINDS)
         for _ in range(args.repeats):
             for kind in KINDS:
-                wall, used = fwd_bwd(actors[kind], batches[kind])
-                samples[kind].append(wall)
-                cpu[kind].append(used)
-        best = {kind: min(v) for kind, v in samples.items()}
-        best_cpu = {kind: min(v) for kind, v in cpu.items()}
-        median = {kind: sorted(v)[len(v) // 2] for kind, v in samples.items()}
+                timings.add(kind, *fwd_bwd(actors[kind], batches[kind]))
+        best, median, best_cpu = timings.best(), timings.median(), timings.best_cpu()
         for kind in KINDS:
             out[f"{kind}_fwd_bwd_us_per_sample_b{b}"] = round(1e6 * best[kind] / b, 2)
             out[f"{kind}_fwd_bwd_us_per_sample_b{b}_median"] = round(1e6 * median[kind] / b, 2)
