@@ -101,7 +101,8 @@ _CALLER_STEP_KEY = "_agent_rate_step"
 VICES_ACTION_SIZE = 12
 
 _ROBOT_KEYS = ("q", "qd", "mass_matrix", "bias", "ee_position", "ee_rotation", "base_position", "base_rotation")
-_OBSTACLE_KEYS = ("sphere_centers", "sphere_radii", "sphere_mask", "plane_points", "plane_normals", "plane_mask")
+#: The ("obstacles", …) entries of the envs, named as build_rmp_vices_tree's context keys.
+OBSTACLE_KEYS = ("sphere_centers", "sphere_radii", "sphere_mask", "plane_points", "plane_normals", "plane_mask")
 
 
 def _get(tensordict: TensorDictBase, key: tuple[str, ...] | str, user: str) -> Tensor:
@@ -187,7 +188,7 @@ class ControllerTransform(Transform):
         state = {k: _get(robot, k, f"{name} ('{self.robot_key}' entry)") for k in _ROBOT_KEYS}
         if self.needs_obstacles():
             obstacles = _get(tensordict, self.obstacles_key, name)
-            state.update({k: _get(obstacles, k, f"{name} ('{self.obstacles_key}' entry)") for k in _OBSTACLE_KEYS})
+            state.update({k: _get(obstacles, k, f"{name} ('{self.obstacles_key}' entry)") for k in OBSTACLE_KEYS})
         dtype = self.compute_dtype or state["q"].dtype
         return {k: v.to(dtype) for k, v in state.items()}
 
@@ -380,7 +381,7 @@ class RMPVICESTransform(ControllerTransform):
 
     def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
         context = {**command}
-        for key in _OBSTACLE_KEYS:
+        for key in OBSTACLE_KEYS:
             context[key] = state[key]
         context["base_position"], context["base_rotation"] = state["base_position"], state["base_rotation"]
         qdd = self.tree(state["q"], state["qd"], context).qdd

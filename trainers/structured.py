@@ -59,11 +59,11 @@ from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.scenes import STIFFNESS_RANGE
-from rmp_torch.transforms import DEFAULT_TREE_OPTIONS, HELD_ACCELERATION_KEY, VICES_ACTION_SIZE, ControllerTransform
+from rmp_torch.transforms import DEFAULT_TREE_OPTIONS, HELD_ACCELERATION_KEY, OBSTACLE_KEYS, VICES_ACTION_SIZE, ControllerTransform
 
 #: State entries the policy reads (besides ``"observation"``): robot state and scene, as the env writes them.
 POLICY_ROBOT_KEYS = ("q", "qd", "ee_position", "ee_rotation", "base_position", "base_rotation")
-POLICY_OBSTACLE_KEYS = ("sphere_centers", "sphere_radii", "sphere_mask", "plane_points", "plane_normals", "plane_mask")
+POLICY_OBSTACLE_KEYS = OBSTACLE_KEYS
 POLICY_IN_KEYS = ["observation", *[("robot", k) for k in POLICY_ROBOT_KEYS], *[("obstacles", k) for k in POLICY_OBSTACLE_KEYS]]
 #: ``noise`` options of :class:`StructuredRMPPolicy`: where the exploration noise of ``q̈`` comes from.
 NOISE_TYPES = ("isotropic", "metric")
