@@ -2,11 +2,12 @@
 
 The RMP tree is modular: its safety leaves can be changed under a trained policy.  This runs the paper's
 evaluation protocol (``trainers.evaluate.evaluate_checkpoint``: 100 episodes, 2 random spheres, the same
-scenes as ``rmp-vices evaluate``) on ``--checkpoint`` after replacing the run's ``controller.kwargs`` by
-``{"tree_options": <--tree-options>}`` (merged over ``rmp_torch.transforms.DEFAULT_TREE_OPTIONS`` by the
-transform).  ``posture`` set to ``"home"`` in a ``damping`` option is replaced by the robot's home posture.
+scenes as ``rmp-vices evaluate``) on ``--checkpoint`` with ``--tree-options`` merged (per top-level option) over
+the tree the run was trained with (its pinned ``controller.kwargs.tree_options``, or
+``trainers.config.LEGACY_TREE_OPTIONS`` for a run saved before pinning).  ``posture`` set to ``"home"`` in a
+``damping`` option is replaced by the robot's home posture.
 
-    python scripts/eval_tree_variant.py --checkpoint results/b160/door/rmp_vices/seed0 \\
+    python scripts/eval_tree_variant.py --checkpoint results/b160_nu_b0/door/rmp_vices/seed0 \\
         --tree-options '{"damping": {"damping": 6.32, "stiffness": 10, "weight": 0.1, "posture": "home"}}'
 
 Prints one JSON line: the variant, reward mean / std, collisions and joint-limit events (per the episodes run).
@@ -20,14 +21,17 @@ import os
 
 os.environ.setdefault("RL_WARNINGS", "0")
 
+from omegaconf import OmegaConf  # noqa: E402
+
 import trainers.evaluate as evaluate  # noqa: E402
 from rmp_torch.robots import jaco2  # noqa: E402
+from trainers.config import run_tree_options, upgrade_run_config  # noqa: E402
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True, help="a run directory or checkpoint file of an rmp_vices run")
-    parser.add_argument("--tree-options", required=True, help="JSON: build_rmp_vices_tree options over the defaults")
+    parser.add_argument("--tree-options", required=True, help="JSON: build_rmp_vices_tree options over the run's own")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--num-envs", type=int, default=100)
     parser.add_argument("--seed", type=int, default=12345, help="scene seed (rmp-vices evaluate's default)")
@@ -42,7 +46,8 @@ def main() -> None:
         state = load(path)
         if state["cfg"]["controller"]["name"] != "rmp_vices":  # other kinds have their own kwargs (learn_metric, …)
             raise SystemExit(f"--checkpoint must be an RMP-VICES run, got controller {state['cfg']['controller']['name']!r}")
-        state["cfg"]["controller"]["kwargs"] = {"tree_options": options}
+        trained = run_tree_options(upgrade_run_config(OmegaConf.create(state["cfg"])))
+        state["cfg"]["controller"]["kwargs"]["tree_options"] = {**trained, **options}
         return state
 
     evaluate.load_checkpoint = load_with_variant  # evaluate_checkpoint reads the checkpoint through this name

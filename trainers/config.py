@@ -7,16 +7,25 @@ The YAML files live in ``configs/`` at the repository root (``train.yaml`` with 
 
 :func:`validate_train_config` checks a composed config before any env is built and raises
 :class:`ConfigError` naming the offending field.
+
+**Pinned tree options.**  An RMP-VICES run's behaviour depends on the RMP tree's leaf settings, whose defaults
+(``rmp_torch.transforms.DEFAULT_TREE_OPTIONS``) are tuned over time.  :func:`pin_tree_options` writes the
+*resolved* options into the run's config (``controller.kwargs.tree_options``, or ``controller.policy.tree_options``
+for the structured actor), so a checkpoint evaluates and resumes with the tree it was trained with, whatever the
+defaults are later.  Runs saved before pinning have no (or empty) options there; :func:`upgrade_run_config` gives
+them :data:`LEGACY_TREE_OPTIONS`, the defaults every such run was trained with.
 """
 
 from __future__ import annotations
 
+import copy
 import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 CONFIG_DIR = Path(os.environ.get("RMP_VICES_CONFIG_DIR", Path(__file__).resolve().parents[1] / "configs"))
 #: The tasks and controllers a config may name (the config groups' files must match).
@@ -30,6 +39,15 @@ CONTROLLER_KINDS = ("vices", "rmp_vices", INVERSE_DYNAMICS)
 #: ``StructuredRMPPolicy`` arguments the trainer sets (from the env and ``model``), not ``controller.policy``.
 POLICY_RESERVED = ("obs_size", "hidden", "init_gain", "scale_lb")
 ENV_CLASSES = {"traj": "TrajFollowEnv", "door": "DoorEnv", "block": "BlockEnv"}
+
+
+#: ``DEFAULT_TREE_OPTIONS`` from commit 3476ff6 to 6438273 (the damping-only joint-limit leaf, ``nu_b = 0``): the tree
+#: of every RMP-VICES run saved before runs pinned their options (all of them were trained in that window).
+LEGACY_TREE_OPTIONS: dict = {
+    "joint_limit": {"margin": 0.15, "lam": 0.03, "sigma": 0.02, "nu_d": 20.0, "nu_b": 0.0},
+    "joint_damping": True,
+    "damping": {"damping": 2.0, "weight": 0.01},
+}
 
 
 class ConfigError(ValueError):
@@ -149,6 +167,7 @@ def validate_train_config(cfg: DictConfig) -> None:
 
     _check_kwargs("task.env_kwargs", cfg.task.env_kwargs, [getattr(envs, cfg.task.env_class), JacoBatchedEnv.__init__])
     _validate_controller(cfg)
+    _validate_tree_options(cfg)
     if cfg.resume not in ("auto", "never", "always"):
         raise ConfigError(f"'resume' must be auto, never or always, got {cfg.resume!r}")
 
@@ -184,6 +203,19 @@ def _validate_controller(cfg: DictConfig) -> None:
         raise ConfigError(f"'controller.policy.noise' must be one of {list(NOISE_TYPES)}, got {policy.noise!r}")
 
 
+def _validate_tree_options(cfg: DictConfig) -> None:
+    """The tree options (:func:`tree_options_field`), if given, must be ``build_rmp_vices_tree`` options."""
+    field = tree_options_field(cfg)
+    options = OmegaConf.select(cfg, field) if field else None
+    if options is None:
+        return
+    if not isinstance(options, DictConfig):
+        raise ConfigError(f"'{field}' must be a mapping of build_rmp_vices_tree options, got {options!r}")
+    from rmp_torch.rmp_vices import build_rmp_vices_tree
+
+    _check_kwargs(field, options, [build_rmp_vices_tree])
+
+
 def _check_kwargs(field: str, kwargs: DictConfig | None, targets: Sequence[object], extra_reserved: Sequence[str] = ()) -> None:
     """``kwargs`` must name parameters of one of ``targets`` (callables whose ``**kwargs`` pass down the list).
 
@@ -212,3 +244,77 @@ def run_dir(cfg: DictConfig) -> Path:
     if cfg.run_dir:
         return Path(cfg.run_dir)
     return Path(cfg.output_dir) / cfg.task.name / cfg.controller.name / f"seed{cfg.seed}"
+
+
+# ---- pinned tree options (module docstring) ---------------------------------------------------------
+def tree_options_field(cfg: DictConfig) -> str | None:
+    """Where ``cfg``'s controller takes its RMP-tree options, or ``None`` for a controller without a tree (VICES)."""
+    kind = controller_kind(cfg)
+    if kind == INVERSE_DYNAMICS:
+        return "controller.policy.tree_options"
+    return "controller.kwargs.tree_options" if kind == "rmp_vices" else None
+
+
+def resolved_tree_options(given: Mapping[str, Any] | None) -> dict:
+    """``given`` over ``DEFAULT_TREE_OPTIONS`` (per top-level option, as the transform and the structured actor merge)."""
+    from rmp_torch.transforms import DEFAULT_TREE_OPTIONS
+
+    return copy.deepcopy({**DEFAULT_TREE_OPTIONS, **dict(given or {})})
+
+
+def pin_tree_options(cfg: DictConfig) -> DictConfig:
+    """A copy of ``cfg`` whose tree options (:func:`tree_options_field`) are the resolved ones; ``cfg`` if it has no tree."""
+    field = tree_options_field(cfg)
+    if field is None:
+        return cfg
+    given = OmegaConf.select(cfg, field)
+    pinned = copy.deepcopy(cfg)
+    with open_dict(pinned):
+        OmegaConf.update(pinned, field, resolved_tree_options(OmegaConf.to_container(given) if given else None), merge=False)
+    return pinned
+
+
+def upgrade_run_config(cfg: DictConfig) -> DictConfig:
+    """A saved run config as it was trained: with no (or empty) tree options it gets :data:`LEGACY_TREE_OPTIONS`."""
+    field = tree_options_field(cfg)
+    if field is None or OmegaConf.select(cfg, field):
+        return cfg
+    upgraded = copy.deepcopy(cfg)
+    with open_dict(upgraded):
+        OmegaConf.update(upgraded, field, copy.deepcopy(LEGACY_TREE_OPTIONS), merge=False)
+    return upgraded
+
+
+def run_tree_options(cfg: DictConfig) -> dict | None:
+    """The resolved tree options a (pinned or upgraded) run config builds, or ``None`` without a tree."""
+    field = tree_options_field(cfg)
+    if field is None:
+        return None
+    given = OmegaConf.select(cfg, field)
+    return resolved_tree_options(OmegaConf.to_container(given, resolve=True) if given else None)
+
+
+def tree_variant(options: Mapping[str, Any] | None) -> str:
+    """How ``options`` differ from today's ``DEFAULT_TREE_OPTIONS``, e.g. ``"joint_limit.nu_b=0"``; ``""`` if they
+    do not (or there is no tree).  Table I keeps runs with different trees apart under this label."""
+    if options is None:
+        return ""
+    from rmp_torch.transforms import DEFAULT_TREE_OPTIONS
+
+    mine, default = _flatten(dict(options)), _flatten(DEFAULT_TREE_OPTIONS)
+    keys = sorted(set(mine) | set(default))
+    return ", ".join(f"{key}={_short(mine.get(key, '-'))}" for key in keys if mine.get(key, "-") != default.get(key, "-"))
+
+
+def _flatten(options: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in options.items():
+        if isinstance(value, Mapping):
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def _short(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)

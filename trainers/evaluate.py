@@ -18,6 +18,7 @@ with ``gif=true``, ``rollout_{task}_{controller}.gif``.
 from __future__ import annotations
 
 import csv
+import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass
@@ -29,7 +30,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import ExplorationType, set_exploration_type
 
 from trainers.checkpoint import LAST, load_checkpoint
-from trainers.config import ConfigError
+from trainers.config import LEGACY_TREE_OPTIONS, ConfigError, run_tree_options, tree_variant, upgrade_run_config
 from trainers.environment import make_env, obs_norm
 from trainers.models import build_actor
 from trainers.plots import plot_collision_forces, plot_training_curves
@@ -59,6 +60,8 @@ class EvalResult:
         collisions, joint_limits: ``[E]`` safety-event onsets per episode.
         forces: ``[K]`` contact forces (N) of the ``K`` colliding agent steps, all episodes.
         sphere_centers: ``[E, 2, 3]`` the scenes' sphere centres (m, world).
+        tree_options: the run's resolved RMP-tree options as JSON (``"null"``: no tree, VICES);
+            ``variant``: how they differ from today's defaults (:func:`trainers.config.tree_variant`; ``""``: not).
     """
 
     task: str
@@ -72,6 +75,8 @@ class EvalResult:
     joint_limits: np.ndarray
     forces: np.ndarray
     sphere_centers: np.ndarray
+    tree_options: str = "null"
+    variant: str = ""
 
 
 def validate_eval_config(cfg: DictConfig) -> None:
@@ -97,7 +102,7 @@ def validate_eval_config(cfg: DictConfig) -> None:
 
 def load_policy(state: dict) -> tuple[DictConfig, torch.nn.Module]:
     """The training config and the actor (eval mode) of a checkpoint."""
-    cfg = OmegaConf.create(state["cfg"])
+    cfg = upgrade_run_config(OmegaConf.create(state["cfg"]))  # a run saved before pinning: the tree it trained with
     spec_env = make_env(cfg, num_envs=1, seed=0, episode_steps=1)
     actor = build_actor(cfg, spec_env)  # the MLP or the structured actor, as the trainer built it
     spec_env.close()
@@ -163,7 +168,14 @@ def evaluate_checkpoint(
         joint_limits=take["joint_limits"].astype(np.int64),
         forces=np.concatenate(out["forces"]).astype(np.float64) if out["forces"] else np.zeros(0),
         sphere_centers=take["sphere_centers"],
+        **_tree_fields(cfg),
     )
+
+
+def _tree_fields(cfg: DictConfig) -> dict[str, str]:
+    """``tree_options`` (sorted JSON) and ``variant`` of :class:`EvalResult` for a run config."""
+    options = run_tree_options(cfg)
+    return {"tree_options": json.dumps(options, sort_keys=True), "variant": tree_variant(options)}
 
 
 def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps: int | None, num_envs: int, seed: int) -> EvalResult:
@@ -172,23 +184,30 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
 
     ``num_envs`` is part of the key only for honesty about what ran: the outcomes do not depend on it
     (episode ``k``'s scene depends on ``(seed, k)`` alone and the policy is deterministic).
+
+    The run's resolved tree options are part of the key too (stored in the file and compared): a cache written
+    before they were stored holds a run evaluated with :data:`trainers.config.LEGACY_TREE_OPTIONS` (or no tree).
     """
     path = Path(path)
     file = path / "checkpoints" / LAST if path.is_dir() else path
     run = _run_dir_of(path)
+    tree = _tree_fields(upgrade_run_config(OmegaConf.create(load_checkpoint(file)["cfg"])))
     cache = run / "evaluation" / f"result_{file.stem}_s{seed}_e{episodes}_t{episode_steps or 'cfg'}_n{num_envs}.npz"
     if cache.exists() and cache.stat().st_mtime >= file.stat().st_mtime:
         data = np.load(cache, allow_pickle=False)
-        meta = {k: data[k].item() for k in ("task", "controller", "seed", "frames")}
-        arrays = {k: data[k] for k in ("rewards", "lengths", "collisions", "joint_limits", "forces", "sphere_centers")}
-        return EvalResult(
-            checkpoint=str(path),
-            task=str(meta["task"]),
-            controller=str(meta["controller"]),
-            seed=int(meta["seed"]),
-            frames=int(meta["frames"]),
-            **arrays,
-        )
+        cached_tree = str(data["tree_options"].item()) if "tree_options" in data else _LEGACY_CACHE_TREE.get(tree["tree_options"])
+        if cached_tree == tree["tree_options"]:
+            meta = {k: data[k].item() for k in ("task", "controller", "seed", "frames")}
+            arrays = {k: data[k] for k in ("rewards", "lengths", "collisions", "joint_limits", "forces", "sphere_centers")}
+            return EvalResult(
+                checkpoint=str(path),
+                task=str(meta["task"]),
+                controller=str(meta["controller"]),
+                seed=int(meta["seed"]),
+                frames=int(meta["frames"]),
+                **arrays,
+                **tree,
+            )
     result = evaluate_checkpoint(path, episodes=episodes, episode_steps=episode_steps, num_envs=num_envs, seed=seed)
     cache.parent.mkdir(parents=True, exist_ok=True)
     np.savez(
@@ -203,23 +222,33 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
         joint_limits=result.joint_limits,
         forces=result.forces,
         sphere_centers=result.sphere_centers,
+        tree_options=np.array(result.tree_options),
     )
     return result
 
 
+#: Caches written before the tree options were stored: what such a file's run was evaluated with, by what the
+#: run's config resolves to now (old configs upgrade to LEGACY_TREE_OPTIONS; VICES has none).
+_LEGACY_CACHE_TREE = {
+    json.dumps(None): json.dumps(None),
+    json.dumps(LEGACY_TREE_OPTIONS, sort_keys=True): json.dumps(LEGACY_TREE_OPTIONS, sort_keys=True),
+}
+
+
 # ---- Table I ---------------------------------------------------------------------------------------
 def table_rows(results: list[EvalResult]) -> list[dict[str, object]]:
-    """Table I rows per (controller, task, training frames): episodes of all its checkpoints (seeds) pooled.
+    """Table I rows per (controller, tree variant, task, training frames): episodes of its checkpoints (seeds) pooled.
 
-    Runs of different budgets are never pooled (a results tree may hold both, e.g. ``results/b160``)."""
+    Runs of different budgets, or trained with different RMP trees, are never pooled (a results tree may hold
+    both, e.g. ``results/b160``); a row's ``controller`` carries a non-default tree as ``rmp_vices [variant]``."""
     groups: dict[tuple[str, str, int], list[EvalResult]] = defaultdict(list)
     for r in results:
-        groups[(r.controller, r.task, int(r.frames))].append(r)
+        groups[(_label(r), r.task, int(r.frames))].append(r)
     rows = []
     order = {"traj": 0, "door": 1, "block": 2}
     controllers = {"vices": 0, "rmp_vices": 1, "rmp_vices_metric_action": 2, "rmp_vices_metric_grad": 3}
     for (controller, task, frames), rs in sorted(
-        groups.items(), key=lambda kv: (kv[0][2], controllers.get(kv[0][0], 9), order.get(kv[0][1], 9), kv[0][0])
+        groups.items(), key=lambda kv: (kv[0][2], controllers.get(kv[0][0].split(" [")[0], 9), order.get(kv[0][1], 9), kv[0][0])
     ):
         rewards = np.concatenate([r.rewards for r in rs])
         n = len(rewards)
@@ -237,6 +266,11 @@ def table_rows(results: list[EvalResult]) -> list[dict[str, object]]:
             }
         )
     return rows
+
+
+def _label(result: EvalResult) -> str:
+    """The controller's name, with its tree variant if the run's tree is not today's default (``rmp_vices [...]``)."""
+    return result.controller + (f" [{result.variant}]" if result.variant else "")
 
 
 _NAMES = {
@@ -264,7 +298,7 @@ def write_table(rows: list[dict[str, object]], out_dir: Path) -> tuple[Path, Pat
     ]
     for r in rows:
         lines.append(
-            f"| {_NAMES.get(r['controller'], r['controller'])} | {_NAMES.get(r['task'], r['task'])} | {_frames_label(int(r['frames']))} "
+            f"| {_name(str(r['controller']))} | {_NAMES.get(r['task'], r['task'])} | {_frames_label(int(r['frames']))} "
             f"| {r['reward_mean']:.0f} ± {r['reward_std']:.0f} | {r['collisions_per_100']:.0f} | {r['joint_limits_per_100']:.0f} "
             f"| {r['runs']} | {r['episodes']} |"
         )
@@ -272,6 +306,12 @@ def write_table(rows: list[dict[str, object]], out_dir: Path) -> tuple[Path, Pat
     lines.append("Collisions and joint-limit events per 100 episodes (each ends its episode); reward: mean ± std over episodes.")
     md_path.write_text("\n".join(lines) + "\n")
     return md_path, csv_path
+
+
+def _name(label: str) -> str:
+    """``"rmp_vices [joint_limit.nu_b=0]"`` → ``"RMP-VICES [joint_limit.nu_b=0]"``."""
+    controller, sep, variant = label.partition(" [")
+    return _NAMES.get(controller, controller) + (f" [{variant}" if sep else "")
 
 
 def _frames_label(frames: int) -> str:
@@ -283,8 +323,8 @@ def budget_keys(results: list[EvalResult]) -> list[str]:
     """Each result's plot group: its controller, plus ``@<frames>`` where a (task, controller) has several budgets."""
     budgets: dict[tuple[str, str], set[int]] = defaultdict(set)
     for r in results:
-        budgets[(r.task, r.controller)].add(int(r.frames))
-    return [r.controller + (f"@{_frames_label(int(r.frames))}" if len(budgets[(r.task, r.controller)]) > 1 else "") for r in results]
+        budgets[(r.task, _label(r))].add(int(r.frames))
+    return [_label(r) + (f"@{_frames_label(int(r.frames))}" if len(budgets[(r.task, _label(r))]) > 1 else "") for r in results]
 
 
 def write_episodes(results: list[EvalResult], path: Path) -> Path:

@@ -41,9 +41,11 @@ CURVES = (
 
 
 def _label(key: str) -> str:
-    """A plot group ``controller`` or ``controller@budget`` (trainers.evaluate.budget_keys) → legend text."""
-    controller, _, budget = key.partition("@")
-    return LABELS.get(controller, controller) + (f", {budget} frames" if budget else "")
+    """A plot group ``controller``, ``controller [tree variant]``, each optionally ``@budget``
+    (trainers.evaluate.budget_keys) → legend text."""
+    label, _, budget = key.partition("@")
+    controller, sep, variant = label.partition(" [")
+    return LABELS.get(controller, controller) + (f" [{variant}" if sep else "") + (f", {budget} frames" if budget else "")
 
 
 def _frames_of(budget: str) -> float:
@@ -54,6 +56,7 @@ def _style(key: str, keys) -> dict[str, object]:
     """Colour by controller; the budgets of one controller solid, dashed, dotted from the smallest up."""
     controller, _, budget = key.partition("@")
     budgets = sorted({k.partition("@")[2] for k in keys if k.partition("@")[0] == controller}, key=_frames_of)
+    # a tree variant (``rmp_vices [..]``) has no fixed colour: matplotlib's cycle gives it its own
     return {"color": COLORS.get(controller), "linestyle": ("-", "--", ":", "-.")[budgets.index(budget) % 4]}
 
 

@@ -37,7 +37,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from trainers.checkpoint import LAST, load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from trainers.config import ConfigError, run_dir, total_batches, validate_train_config
+from trainers.config import ConfigError, pin_tree_options, run_dir, total_batches, upgrade_run_config, validate_train_config
 from trainers.environment import make_env, obs_norm
 from trainers.logs import make_logger, truncate_csv_logs
 from trainers.metrics import batch_metrics
@@ -111,6 +111,8 @@ class PPOTrainer:
 
     def __init__(self, cfg: DictConfig, directory: str | Path | None = None) -> None:
         validate_train_config(cfg)
+        # the run records the tree it trains with (trainers/config.py, "Pinned tree options")
+        cfg = pin_tree_options(cfg)
         self.cfg = cfg
         self.dir = Path(directory) if directory is not None else run_dir(cfg)
         self.batches = total_batches(cfg)
@@ -173,7 +175,7 @@ class PPOTrainer:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Continue from a checkpoint of a run with the same config (up to :data:`RESUMABLE_CHANGES`)."""
-        check_resumable(OmegaConf.create(state["cfg"]), self.cfg)
+        check_resumable(upgrade_run_config(OmegaConf.create(state["cfg"])), self.cfg)
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.optim.load_state_dict(state["optim"])

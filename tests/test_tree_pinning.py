@@ -1,0 +1,169 @@
+"""Pinned tree options: a run records the RMP tree it trains with, and evaluates and resumes with that tree
+whatever ``DEFAULT_TREE_OPTIONS`` says later; runs saved before pinning get ``LEGACY_TREE_OPTIONS``.
+
+One tiny RMP-VICES run (2 batches, real MuJoCo env) and one VICES run; the defaults are changed under them with
+``monkeypatch`` and the *built* env's joint-limit leaf is inspected, so the tests check the tree that runs, not
+only the config.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+from contextlib import redirect_stdout
+
+import numpy as np
+import pytest
+from omegaconf import OmegaConf
+
+import rmp_torch.transforms as transforms
+from rmp_torch.leaves import JointLimit
+from trainers import evaluate as evaluate_module
+from trainers.checkpoint import load_checkpoint
+from trainers.cli import main
+from trainers.config import (
+    LEGACY_TREE_OPTIONS,
+    ConfigError,
+    compose_config,
+    resolved_tree_options,
+    tree_variant,
+    upgrade_run_config,
+    validate_train_config,
+)
+from trainers.evaluate import EvalResult, _eval_env, cached_evaluate_checkpoint, load_policy, table_rows, write_table
+from trainers.ppo import PPOTrainer
+
+TINY = ["env.compile_tree=false", "env.num_envs=2", "env.episode_steps=4", "env.ticks=2", "collector.frames_per_batch=8"]
+TINY += ["collector.batches=2", "loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
+EVAL = {"episodes": 2, "episode_steps": 2, "num_envs": 2, "seed": 5}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pinned")
+    for controller in ("rmp_vices", "vices"):
+        with redirect_stdout(io.StringIO()):
+            assert main(["train", *TINY, f"controller={controller}", f"output_dir={root}"]) == 0
+    return {"root": root, "rmp": root / "traj" / "rmp_vices" / "seed0", "vices": root / "traj" / "vices" / "seed0"}
+
+
+def _joint_limit_nu_b(state: dict) -> float:
+    """``nu_b`` of the joint-limit leaf in the evaluation env that ``state`` (a checkpoint) builds."""
+    cfg, _ = load_policy(state)
+    env = _eval_env(cfg, state, 1, 2)
+    try:
+        (rmp,) = [t for t in env.transform if isinstance(t, transforms.RMPVICESTransform)]
+        (leaf,) = [m for m in rmp.tree.modules() if isinstance(m, JointLimit)]
+        return float(leaf.nu_b)
+    finally:
+        env.close()
+
+
+def _changed_defaults(nu_b: float) -> dict:
+    options = copy.deepcopy(transforms.DEFAULT_TREE_OPTIONS)
+    options["joint_limit"]["nu_b"] = nu_b
+    return options
+
+
+def test_a_new_run_records_the_resolved_tree(runs):
+    state = load_checkpoint(runs["rmp"])
+    assert state["cfg"]["controller"]["kwargs"]["tree_options"] == resolved_tree_options(None) == transforms.DEFAULT_TREE_OPTIONS
+    saved = OmegaConf.load(runs["rmp"] / "config.yaml")
+    assert OmegaConf.to_container(saved.controller.kwargs.tree_options) == transforms.DEFAULT_TREE_OPTIONS
+    # VICES has no tree: nothing is added to its config
+    assert "tree_options" not in load_checkpoint(runs["vices"])["cfg"]["controller"]["kwargs"]
+
+
+def test_a_user_option_is_pinned_over_the_defaults():
+    cfg = compose_config("train", [*TINY, "controller=rmp_vices", "+controller.kwargs.tree_options={joint_damping:false}"])
+    pinned = PPOTrainer(cfg).cfg.controller.kwargs.tree_options
+    assert OmegaConf.to_container(pinned) == {**transforms.DEFAULT_TREE_OPTIONS, "joint_damping": False}
+    assert "tree_options" not in cfg.controller.kwargs or cfg.controller.kwargs.tree_options == {"joint_damping": False}  # not mutated
+
+
+def test_a_checkpoint_evaluates_with_its_own_tree_after_the_defaults_change(runs, monkeypatch):
+    state = load_checkpoint(runs["rmp"])
+    trained = float(transforms.DEFAULT_TREE_OPTIONS["joint_limit"]["nu_b"])
+    assert _joint_limit_nu_b(state) == trained
+    monkeypatch.setattr(transforms, "DEFAULT_TREE_OPTIONS", _changed_defaults(7.0))
+    assert _joint_limit_nu_b(state) == trained  # pinned: the new default is not used
+    # a run saved before pinning (no tree options) builds the tree of that time, not today's default
+    legacy = copy.deepcopy(state)
+    legacy["cfg"]["controller"]["kwargs"].pop("tree_options")
+    assert _joint_limit_nu_b(legacy) == LEGACY_TREE_OPTIONS["joint_limit"]["nu_b"] == 0.0
+    assert upgrade_run_config(OmegaConf.create(legacy["cfg"])).controller.kwargs.tree_options == LEGACY_TREE_OPTIONS
+
+
+def test_resuming_after_the_defaults_change_names_the_tree_options(runs, monkeypatch):
+    cfg = compose_config("train", [*TINY, f"run_dir={runs['rmp']}"])
+    monkeypatch.setattr(transforms, "DEFAULT_TREE_OPTIONS", _changed_defaults(7.0))
+    with pytest.raises(ConfigError, match=r"controller\.kwargs\.tree_options\.joint_limit\.nu_b"):
+        PPOTrainer(cfg).maybe_resume()
+
+
+def test_the_evaluation_cache_is_keyed_by_the_tree(runs, monkeypatch):
+    first = cached_evaluate_checkpoint(runs["rmp"], **EVAL)
+    assert json.loads(first.tree_options) == transforms.DEFAULT_TREE_OPTIONS and first.variant == ""
+    (cache,) = (runs["rmp"] / "evaluation").glob("result_last_s5_*.npz")
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("evaluated afresh")
+
+    monkeypatch.setattr(evaluate_module, "evaluate_checkpoint", refuse)
+    assert cached_evaluate_checkpoint(runs["rmp"], **EVAL).tree_options == first.tree_options  # same tree: reused
+
+    def rewrite(**changes):  # the cache file with some fields replaced or (None) removed, still newer than the checkpoint
+        data = dict(np.load(cache, allow_pickle=False))
+        for key, value in changes.items():
+            data.pop(key) if value is None else data.__setitem__(key, value)
+        np.savez(cache, **data)
+
+    rewrite(tree_options=np.array(json.dumps(LEGACY_TREE_OPTIONS, sort_keys=True)))  # evaluated with another tree
+    with pytest.raises(AssertionError, match="afresh"):
+        cached_evaluate_checkpoint(runs["rmp"], **EVAL)
+    rewrite(tree_options=None)  # a cache from before the key: it was the legacy tree, not this run's
+    with pytest.raises(AssertionError, match="afresh"):
+        cached_evaluate_checkpoint(runs["rmp"], **EVAL)
+    # VICES: an old-format cache (no tree field) is still valid, as VICES has no tree
+    monkeypatch.undo()
+    cached_evaluate_checkpoint(runs["vices"], **EVAL)
+    (vices_cache,) = (runs["vices"] / "evaluation").glob("result_last_s5_*.npz")
+    data = dict(np.load(vices_cache, allow_pickle=False))
+    assert json.loads(str(data.pop("tree_options"))) is None
+    np.savez(vices_cache, **data)
+    monkeypatch.setattr(evaluate_module, "evaluate_checkpoint", refuse)
+    assert cached_evaluate_checkpoint(runs["vices"], **EVAL).variant == ""
+
+
+def test_tree_variant_labels_and_table_rows_keep_trees_apart(tmp_path):
+    assert tree_variant(None) == "" and tree_variant(resolved_tree_options(None)) == ""
+    assert tree_variant(LEGACY_TREE_OPTIONS) == "joint_limit.nu_b=0"
+    assert tree_variant({**resolved_tree_options(None), "joint_damping": False}) == "joint_damping=False"
+
+    def result(variant: str, reward: float) -> EvalResult:
+        e = np.zeros(2)
+        return EvalResult(
+            "door", "rmp_vices", 0, "x", 8, np.full(2, reward), e + 3, e, e, np.zeros(0), np.zeros((2, 2, 3)), variant=variant
+        )
+
+    rows = table_rows([result("", 1.0), result("joint_limit.nu_b=0", 2.0), result("", 3.0)])
+    assert [(r["controller"], r["runs"], r["reward_mean"]) for r in rows] == [
+        ("rmp_vices", 2, 2.0),
+        ("rmp_vices [joint_limit.nu_b=0]", 1, 2.0),
+    ]
+    md, _ = write_table(rows, tmp_path)
+    assert "| RMP-VICES [joint_limit.nu_b=0] | door-open |" in md.read_text()
+
+
+@pytest.mark.parametrize(
+    "overrides, field",
+    [
+        (["controller=rmp_vices", "+controller.kwargs.tree_options={bogus:1}"], "controller.kwargs.tree_options.bogus"),
+        (["controller=rmp_vices", "+controller.kwargs.tree_options=3"], "controller.kwargs.tree_options"),
+        (["controller=rmp_vices_metric_grad", "+controller.policy.tree_options.bogus=1"], "controller.policy.tree_options.bogus"),
+    ],
+)
+def test_bad_tree_options_name_the_field(overrides, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        validate_train_config(compose_config("train", overrides))
