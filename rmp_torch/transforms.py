@@ -309,16 +309,19 @@ class VICESTransform(ControllerTransform):
 #: leaves the arm's self-motion undetermined and joints 1 and 3 spun up to ±13 rad/s in opposite
 #: directions while the EE held still (benchmarks/control_rate.py); with it the fastest joint stays
 #: near 1 rad/s.  VICES's null-space posture term does the same job there.
-#: The barrier ``ν_b = 2000`` /s² (``JointLimit(nu_b=)``, 0 inside the soft range) is for *persistent*
+#: The barrier ``ν_b = 6000`` /s² (``JointLimit(nu_b=)``, 0 inside the soft range) is for *persistent*
 #: torques the tree does not model: trained door policies (655 k frames, ν_b = 0) pushed the wrist
 #: (joint 6) through the damping-only leaf at ~0.1 rad/s while the hand worked the handle, 82 of 100
-#: evaluation episodes ending in a joint-limit event.  In ``benchmarks/safety.py`` ν_b 2000 took the
-#: joint-limit events 4 → 0 with collisions (5) and targets reached (200) unchanged; ν_b 100 was too
-#: weak (79 / 43 events under the trained door / block policies).  BENCHMARKS.md, "joint-limit barrier".
+#: evaluation episodes ending in a joint-limit event.  A policy trained with ν_b = 2000 still had 16
+#: (the wrist knocked past the soft limit at 0.2–0.5 rad/s by the handle contact); the same policy with
+#: ν_b = 6000 had 1, at equal reward.  In ``benchmarks/safety.py`` ν_b 2000 and 6000 both took the
+#: joint-limit events 4 → 0 with collisions (5), targets reached (200) and clipping (none) unchanged;
+#: ν_b 100 was too weak.  ``√6000 ≈ 77`` rad/s keeps ``ω·dt ≈ 0.8`` at the 10 ms control period, and the
+#: soft range's ν_d = 20 damps it.  RESULTS.md and BENCHMARKS.md, "joint-limit barrier".
 #: Runs record the resolved options in their config (``trainers.config.pin_tree_options``), so
 #: changing this dict does not change how an existing checkpoint evaluates.
 DEFAULT_TREE_OPTIONS: dict = {
-    "joint_limit": {"margin": 0.15, "lam": 0.03, "sigma": 0.02, "nu_d": 20.0, "nu_b": 2000.0},
+    "joint_limit": {"margin": 0.15, "lam": 0.03, "sigma": 0.02, "nu_d": 20.0, "nu_b": 6000.0},
     "joint_damping": True,
     "damping": {"damping": 2.0, "weight": 0.01},
 }

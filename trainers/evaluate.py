@@ -182,8 +182,10 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
     """:func:`evaluate_checkpoint`, reusing ``{run}/evaluation/result_*.npz`` written by an earlier call with the
     same settings on the same checkpoint file (not older than it), so ``--all`` does not re-run finished runs.
 
-    ``num_envs`` is part of the key only for honesty about what ran: the outcomes do not depend on it
-    (episode ``k``'s scene depends on ``(seed, k)`` alone and the policy is deterministic).
+    ``num_envs`` is part of the key: episode ``k``'s scene depends on ``(seed, k)`` alone, but the outcomes
+    match across ``num_envs`` only up to floating point (batched kernels, compiled per batch size, round
+    differently), which over hundreds of contact-rich steps can flip a few episodes (door, 655 k: episodes
+    13 and 19 ended on a joint-limit event with 20 envs, not with 100).
 
     The run's resolved tree options are part of the key too (stored in the file and compared): a cache written
     before they were stored holds a run evaluated with :data:`trainers.config.LEGACY_TREE_OPTIONS` (or no tree).
