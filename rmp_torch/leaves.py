@@ -199,6 +199,14 @@ class CollisionDamper(Leaf):
     ``scale_key`` (optional context ``[B]``, positive; default ``None``: no scale): a learned factor
     ``s`` on the metric (after the cap, so the effective cap is ``s · metric_cap``) and, with
     curvature, on both GDS terms, i.e. the leaf of metric ``s · m_b``; ``a`` is unchanged.
+
+    Beyond the paper (both off by default): ``rest_speed`` ``v₀`` (m/s) gives the metric a floor that
+    does not vanish at rest, ``m = (max(−ẋ,0)² + v₀²) / x⁴``, and ``repulsion`` ``α`` (m/s²) with
+    ``length`` ``ℓ`` (m) adds RMPflow's repulsive term, ``a = −η ẋ + α exp(−x/ℓ)`` (Cheng et al. 2018,
+    collision-avoidance RMP; the paper's eq. 6 keeps only the damping).  Why: eq. 6's metric vanishes as
+    the approach stops, so a persistent pull (an attractor goal behind an obstacle) walks a control point
+    into it slowly; trained door policies collided that way in long evaluation episodes (RESULTS.md).
+    Use a ``cutoff`` with ``v₀ > 0``: the floor ``v₀²/x⁴`` would otherwise weigh far obstacles too.
     """
 
     def __init__(
@@ -209,11 +217,17 @@ class CollisionDamper(Leaf):
         cutoff: float | None = None,
         curvature: bool = False,
         scale_key: str | None = None,
+        rest_speed: float = 0.0,
+        repulsion: float = 0.0,
+        length: float = 0.02,
     ) -> None:
         super().__init__()
         if distance_floor <= 0 or metric_cap <= 0 or (cutoff is not None and cutoff <= 0):
             raise ValueError("CollisionDamper: 'distance_floor', 'metric_cap' and 'cutoff' must be positive")
+        if rest_speed < 0 or repulsion < 0 or length <= 0:
+            raise ValueError("CollisionDamper: 'rest_speed' and 'repulsion' must be >= 0 and 'length' positive")
         self.eta = _constant(eta)
+        self.rest_speed, self.repulsion, self.length = float(rest_speed), float(repulsion), float(length)
         self.distance_floor, self.metric_cap, self.cutoff, self.curvature = distance_floor, metric_cap, cutoff, curvature
         self.scale_key = scale_key
 
@@ -228,7 +242,7 @@ class CollisionDamper(Leaf):
         xc = torch.clamp(x, min=self.distance_floor)
         inside = (x > self.distance_floor).to(x.dtype)  # ∂xc/∂x
         approach = torch.relu(-xd)
-        m = approach**2 / xc**4
+        m = (approach**2 + self.rest_speed**2) / xc**4  # rest_speed 0: the paper's metric
         dm_dx = -4.0 * m / xc * inside
         dm_dxd = -2.0 * approach / xc**4
         if self.cutoff is not None:
@@ -245,6 +259,8 @@ class CollisionDamper(Leaf):
         x, xd = state.x, state.xd
         metric, dm_dx, dm_dxd = self.metric_and_partials(x, xd)
         accel = -self.eta.to(x) * xd
+        if self.repulsion > 0:  # x unclamped: inside an obstacle (x < 0) the push only grows, and stays finite
+            accel = accel + self.repulsion * torch.exp(-torch.clamp(x, min=-self.length) / self.length)
         if self.curvature:
             metric, force = metric + 0.5 * xd * dm_dxd, metric * accel - 0.5 * dm_dx * xd**2
         else:

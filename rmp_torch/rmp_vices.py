@@ -37,6 +37,7 @@ def build_rmp_vices_tree(
     joint_limits: bool = True,
     joint_damping: bool = False,
     collision: dict[str, Any] | None = None,
+    sphere_collision: dict[str, Any] | None = None,
     joint_limit: dict[str, Any] | None = None,
     damping: dict[str, Any] | None = None,
     learned_metric: bool = False,
@@ -47,6 +48,8 @@ def build_rmp_vices_tree(
     ``spheres=planes=joint_limits=False`` leaves the two attractors: the tree then reduces to
     VICES in task space (MATH.md §4).  ``collision``, ``joint_limit`` and ``damping`` are keyword
     arguments for :class:`CollisionDamper`, :class:`JointLimit` and :class:`JointDamping`;
+    ``sphere_collision`` overrides ``collision`` for the sphere dampers only (e.g. a repulsion that the
+    planes, among them the door panel the hand must approach, should not have);
     ``tree_kwargs`` go to :class:`RMPTree` (resolve settings).  ``learned_metric=True`` makes the
     attractors read their metrics from the optional context keys ``metric_position`` /
     ``metric_rotation`` and the collision dampers a scale from ``collision_metric_scale``
@@ -67,7 +70,8 @@ def build_rmp_vices_tree(
             LinkPoints(torch.as_tensor(cp.link_index), torch.as_tensor(cp.local_centers), torch.as_tensor(cp.radii)),
         )
         if spheres:
-            points.add_map("sphere_distances", DistanceToSpheres()).add_leaf("sphere_damper", CollisionDamper(**collision))
+            sphere = CollisionDamper(**{**collision, **(sphere_collision or {})})
+            points.add_map("sphere_distances", DistanceToSpheres()).add_leaf("sphere_damper", sphere)
         if planes:
             points.add_map("plane_distances", DistanceToPlanes()).add_leaf("plane_damper", CollisionDamper(**collision))
     if joint_limits or joint_damping:

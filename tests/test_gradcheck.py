@@ -323,8 +323,8 @@ def _distances_and_rates(k: int = 6) -> tuple[torch.Tensor, torch.Tensor]:
 @pytest.mark.parametrize("curvature", [False, True], ids=["plain", "curvature"])
 @pytest.mark.parametrize(
     "kwargs",
-    [{}, {"cutoff": 0.8}, {"metric_cap": 30.0}],
-    ids=["paper", "cutoff", "saturated"],
+    [{}, {"cutoff": 0.8}, {"metric_cap": 30.0}, {"cutoff": 0.8, "rest_speed": 0.05, "repulsion": 2.0, "length": 0.1}],
+    ids=["paper", "cutoff", "saturated", "rest_repulsion"],
 )
 def test_collision_damper(curvature: bool, kwargs: dict) -> None:
     leaf = CollisionDamper(eta=7.0, curvature=curvature, **kwargs)
@@ -416,7 +416,11 @@ def test_joint_damping_with_posture() -> None:
 
 
 # ---- the hand-written GDS partials agree with autograd ---------------------------------------
-@pytest.mark.parametrize("kwargs", [{}, {"cutoff": 0.8}, {"metric_cap": 30.0}], ids=["paper", "cutoff", "saturated"])
+@pytest.mark.parametrize(
+    "kwargs",
+    [{}, {"cutoff": 0.8}, {"metric_cap": 30.0}, {"cutoff": 0.8, "rest_speed": 0.05}],
+    ids=["paper", "cutoff", "saturated", "rest_speed"],
+)
 def test_collision_damper_closed_form_partials_match_autograd(kwargs: dict) -> None:
     leaf = CollisionDamper(**kwargs)
     x, xd = _distances_and_rates()

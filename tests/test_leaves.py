@@ -227,6 +227,43 @@ def test_collision_damper_cutoff_taper() -> None:
     assert bool((out.metric[~beyond] > 0).all())
 
 
+def test_collision_damper_rest_metric_and_repulsion_closed_form() -> None:
+    """``rest_speed`` v₀: m = (max(−ẋ,0)² + v₀²)/x⁴ (then taper and cap); ``repulsion`` α, ``length`` ℓ:
+    a = −η ẋ + α exp(−x/ℓ), with x clamped at −ℓ inside an obstacle; both 0 give the paper's leaf."""
+    rng = np.random.default_rng(11)
+    x = rng.uniform(-0.05, 0.3, size=(2, 40, 1))
+    xd = rng.uniform(-1.0, 1.0, size=(2, 40, 1))
+    xd[0, :5] = 0.0  # at rest: the floor keeps a metric where the paper's is 0
+    v0, alpha, ell, eta, cutoff, floor, cap = 0.02, 3.0, 0.04, 5.0, 0.2, 1e-3, 1e4
+    leaf = CollisionDamper(eta=eta, rest_speed=v0, repulsion=alpha, length=ell, cutoff=cutoff, distance_floor=floor, metric_cap=cap)
+    out = leaf(_state(torch.tensor(x), torch.tensor(xd)), {})
+    xc = np.maximum(x, floor)
+    raw = (np.maximum(-xd, 0.0) ** 2 + v0**2) / xc**4
+    t = np.clip(x / cutoff, 0.0, 1.0)
+    raw = raw * (1 - t) ** 2 * (1 + 2 * t)
+    np.testing.assert_allclose(out.metric.numpy(), raw / (1 + raw / cap), rtol=1e-13, atol=0)
+    np.testing.assert_allclose(out.accel.numpy(), -eta * xd + alpha * np.exp(-np.maximum(x, -ell) / ell), rtol=1e-13)
+    near = (x < cutoff) & (xd == 0)
+    assert near.any() and bool((out.metric.numpy()[near] > 0).all())
+    assert bool(torch.isfinite(out.accel).all()) and out.accel.max().item() <= eta * 1.0 + alpha * np.e + 1e-12
+    paper = CollisionDamper(eta=eta, cutoff=cutoff)(_state(torch.tensor(x), torch.tensor(xd)), {})
+    assert bool((paper.metric.numpy()[near] == 0).all())  # the option is what makes the difference
+    with pytest.raises(ValueError, match="length"):
+        CollisionDamper(length=0.0)
+
+
+def test_sphere_collision_overrides_only_the_sphere_dampers() -> None:
+    from rmp_torch import build_rmp_vices_tree
+    from rmp_torch.robots import jaco2
+
+    tree = build_rmp_vices_tree(jaco2(), collision={"eta": 4.0}, sphere_collision={"repulsion": 2.0, "rest_speed": 0.01})
+    dampers = {n: m for n, m in tree.named_modules() if isinstance(m, CollisionDamper)}
+    (sphere,) = [m for n, m in dampers.items() if n.endswith("sphere_damper")]
+    (plane,) = [m for n, m in dampers.items() if n.endswith("plane_damper")]
+    assert (sphere.repulsion, sphere.rest_speed, float(sphere.eta)) == (2.0, 0.01, 4.0)
+    assert (plane.repulsion, plane.rest_speed, float(plane.eta)) == (0.0, 0.0, 4.0)
+
+
 def test_collision_damper_gds_plain_metric() -> None:
     """MATH.md §4: for m = max(−ẋ,0)²/x⁴, M = 2m while approaching and f = m a + 2 m ẋ² / x."""
     rng = np.random.default_rng(6)
