@@ -140,6 +140,9 @@ def test_tree_variant_labels_and_table_rows_keep_trees_apart(tmp_path):
     assert tree_variant(None) == "" and tree_variant(resolved_tree_options(None)) == ""
     assert tree_variant(LEGACY_TREE_OPTIONS) == "joint_limit.nu_b=0"
     assert tree_variant({**resolved_tree_options(None), "joint_damping": False}) == "joint_damping=False"
+    # an option present on one side only is one entry, not one per sub-key
+    assert tree_variant({k: v for k, v in resolved_tree_options(None).items() if k != "damping"}) == "damping=-"
+    assert tree_variant({**resolved_tree_options(None), "extra": {"a": 1}}) == "extra={'a': 1}"
 
     def result(variant: str, reward: float) -> EvalResult:
         e = np.zeros(2)

@@ -301,15 +301,20 @@ def tree_variant(options: Mapping[str, Any] | None) -> str:
         return ""
     from rmp_torch.transforms import DEFAULT_TREE_OPTIONS
 
-    mine, default = _flatten(dict(options)), _flatten(DEFAULT_TREE_OPTIONS)
+    # an option missing on one side is one entry ("sphere_collision=-"), not one per sub-key
+    mine, default = (
+        _flatten(dict(options), whole=set(options) - set(DEFAULT_TREE_OPTIONS)),
+        _flatten(DEFAULT_TREE_OPTIONS, whole=set(DEFAULT_TREE_OPTIONS) - set(options)),
+    )
     keys = sorted(set(mine) | set(default))
     return ", ".join(f"{key}={_short(mine.get(key, '-'))}" for key in keys if mine.get(key, "-") != default.get(key, "-"))
 
 
-def _flatten(options: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+def _flatten(options: Mapping[str, Any], prefix: str = "", whole: set[str] = frozenset()) -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` → ``{"a.b": 1}``; top-level keys in ``whole`` stay one entry."""
     flat: dict[str, Any] = {}
     for key, value in options.items():
-        if isinstance(value, Mapping):
+        if isinstance(value, Mapping) and key not in whole:
             flat.update(_flatten(value, f"{prefix}{key}."))
         else:
             flat[f"{prefix}{key}"] = value
