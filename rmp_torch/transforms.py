@@ -318,12 +318,22 @@ class VICESTransform(ControllerTransform):
 #: joint-limit events 4 → 0 with collisions (5), targets reached (200) and clipping (none) unchanged;
 #: ν_b 100 was too weak.  ``√6000 ≈ 77`` rad/s keeps ``ω·dt ≈ 0.8`` at the 10 ms control period, and the
 #: soft range's ν_d = 20 damps it.  RESULTS.md and BENCHMARKS.md, "joint-limit barrier".
+#: The sphere dampers get a rest-metric floor and RMPflow's repulsion (``sphere_collision``: v₀ 0.02 m/s,
+#: α 2 m/s², ℓ 2 cm, cut off at 10 cm; :class:`rmp_torch.leaves.CollisionDamper`), beyond the paper's eq. 6,
+#: whose metric vanishes once an approach stops, so trained policies pulling toward a goal behind an
+#: evaluation sphere crept into it.  Under the same trained 655 k policies (100 evaluation episodes;
+#: RESULTS.md) it took door collisions 26 → 15 (joint-limit events 16 → 0, reward 3140 → 4245) and
+#: trajectory-following collisions 30 → 5 (reward 9858 → 11462); in ``benchmarks/safety.py`` collisions
+#: stayed at 5 and targets reached rose 200 → 230 (the arm slides around a sphere instead of stalling).
+#: Planes (floor, table, the door panel the hand must approach) keep the paper's damper.  Training envs
+#: have no spheres (as in the paper), so this changes deployment only.
 #: Runs record the resolved options in their config (``trainers.config.pin_tree_options``), so
 #: changing this dict does not change how an existing checkpoint evaluates.
 DEFAULT_TREE_OPTIONS: dict = {
     "joint_limit": {"margin": 0.15, "lam": 0.03, "sigma": 0.02, "nu_d": 20.0, "nu_b": 6000.0},
     "joint_damping": True,
     "damping": {"damping": 2.0, "weight": 0.01},
+    "sphere_collision": {"rest_speed": 0.02, "repulsion": 2.0, "length": 0.02, "cutoff": 0.1},
 }
 
 

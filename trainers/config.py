@@ -275,23 +275,56 @@ def pin_tree_options(cfg: DictConfig) -> DictConfig:
 
 
 def upgrade_run_config(cfg: DictConfig) -> DictConfig:
-    """A saved run config as it was trained: with no (or empty) tree options it gets :data:`LEGACY_TREE_OPTIONS`."""
+    """A saved run config as it was trained, with complete tree options (:func:`complete_tree_options`).
+
+    No (or empty) tree options: the run predates pinning and gets :data:`LEGACY_TREE_OPTIONS`.  An option that
+    ``DEFAULT_TREE_OPTIONS`` gained after the run was pinned gets ``build_rmp_vices_tree``'s own default (what
+    the run was built with), not today's value: the transform merges its options over today's defaults, so a
+    missing key would otherwise change the tree silently.
+    """
     field = tree_options_field(cfg)
-    if field is None or OmegaConf.select(cfg, field):
+    if field is None:
+        return cfg
+    given = OmegaConf.select(cfg, field)
+    options = complete_tree_options(OmegaConf.to_container(given, resolve=True) if given else LEGACY_TREE_OPTIONS)
+    if given and OmegaConf.to_container(given, resolve=True) == options:
         return cfg
     upgraded = copy.deepcopy(cfg)
     with open_dict(upgraded):
-        OmegaConf.update(upgraded, field, copy.deepcopy(LEGACY_TREE_OPTIONS), merge=False)
+        OmegaConf.update(upgraded, field, options, merge=False)
     return upgraded
 
 
+def complete_tree_options(options: Mapping[str, Any]) -> dict:
+    """``options`` with every key of today's ``DEFAULT_TREE_OPTIONS`` it lacks set to ``build_rmp_vices_tree``'s
+    default for it (the value a run pinned without that key was built with)."""
+    from rmp_torch.transforms import DEFAULT_TREE_OPTIONS
+
+    build = _build_defaults()
+    return copy.deepcopy({**{key: build[key] for key in DEFAULT_TREE_OPTIONS if key not in options}, **dict(options)})
+
+
+def canonical_tree_options(options: Mapping[str, Any]) -> dict:
+    """``options`` without the entries equal to ``build_rmp_vices_tree``'s defaults: one form per tree (cache keys)."""
+    build = _build_defaults()
+    return {key: value for key, value in options.items() if not (key in build and value == build[key])}
+
+
+def _build_defaults() -> dict[str, Any]:
+    import inspect
+
+    from rmp_torch.rmp_vices import build_rmp_vices_tree
+
+    parameters = inspect.signature(build_rmp_vices_tree).parameters.values()
+    return {p.name: p.default for p in parameters if p.default is not p.empty}
+
+
 def run_tree_options(cfg: DictConfig) -> dict | None:
-    """The resolved tree options a (pinned or upgraded) run config builds, or ``None`` without a tree."""
+    """The complete tree options a saved run config builds (:func:`upgrade_run_config`), or ``None`` without a tree."""
     field = tree_options_field(cfg)
     if field is None:
         return None
-    given = OmegaConf.select(cfg, field)
-    return resolved_tree_options(OmegaConf.to_container(given, resolve=True) if given else None)
+    return OmegaConf.to_container(OmegaConf.select(upgrade_run_config(cfg), field), resolve=True)
 
 
 def tree_variant(options: Mapping[str, Any] | None) -> str:
@@ -301,11 +334,11 @@ def tree_variant(options: Mapping[str, Any] | None) -> str:
         return ""
     from rmp_torch.transforms import DEFAULT_TREE_OPTIONS
 
-    # an option missing on one side is one entry ("sphere_collision=-"), not one per sub-key
-    mine, default = (
-        _flatten(dict(options), whole=set(options) - set(DEFAULT_TREE_OPTIONS)),
-        _flatten(DEFAULT_TREE_OPTIONS, whole=set(DEFAULT_TREE_OPTIONS) - set(options)),
-    )
+    # an option that is not a mapping on both sides (missing, or None) is one entry ("sphere_collision=None"),
+    # not one per sub-key
+    both = {k for k in options if isinstance(options[k], Mapping) and isinstance(DEFAULT_TREE_OPTIONS.get(k), Mapping)}
+    whole = (set(options) | set(DEFAULT_TREE_OPTIONS)) - both
+    mine, default = _flatten(dict(options), whole=whole), _flatten(DEFAULT_TREE_OPTIONS, whole=whole)
     keys = sorted(set(mine) | set(default))
     return ", ".join(f"{key}={_short(mine.get(key, '-'))}" for key in keys if mine.get(key, "-") != default.get(key, "-"))
 

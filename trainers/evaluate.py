@@ -30,7 +30,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import ExplorationType, set_exploration_type
 
 from trainers.checkpoint import LAST, load_checkpoint
-from trainers.config import LEGACY_TREE_OPTIONS, ConfigError, run_tree_options, tree_variant, upgrade_run_config
+from trainers.config import LEGACY_TREE_OPTIONS, ConfigError, canonical_tree_options, run_tree_options, tree_variant, upgrade_run_config
 from trainers.environment import make_env, obs_norm
 from trainers.models import build_actor
 from trainers.plots import plot_collision_forces, plot_training_curves
@@ -175,7 +175,8 @@ def evaluate_checkpoint(
 def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     """``tree_options`` (sorted JSON) and ``variant`` of :class:`EvalResult` for a run config."""
     options = run_tree_options(cfg)
-    return {"tree_options": json.dumps(options, sort_keys=True), "variant": tree_variant(options)}
+    canonical = None if options is None else canonical_tree_options(options)
+    return {"tree_options": json.dumps(canonical, sort_keys=True), "variant": tree_variant(options)}
 
 
 def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps: int | None, num_envs: int, seed: int) -> EvalResult:
@@ -230,7 +231,8 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
 
 
 #: Caches written before the tree options were stored: what such a file's run was evaluated with, by what the
-#: run's config resolves to now (old configs upgrade to LEGACY_TREE_OPTIONS; VICES has none).
+#: run's config resolves to now (old configs upgrade to LEGACY_TREE_OPTIONS; VICES has none); canonical form
+#: (:func:`trainers.config.canonical_tree_options`: build defaults dropped), as stored in the files.
 _LEGACY_CACHE_TREE = {
     json.dumps(None): json.dumps(None),
     json.dumps(LEGACY_TREE_OPTIONS, sort_keys=True): json.dumps(LEGACY_TREE_OPTIONS, sort_keys=True),
