@@ -7,6 +7,14 @@
 #                                                                # issue 6: door x seeds 0-2 and traj x seed 0 each
 #   BATCHES=160 OUTPUT=results/b160 TRAJ_SEEDS=0 ./scripts/train_results.sh
 #                                                                # 160 batches (655k frames): tasks x both x seed 0
+#   CONTROLLERS=rmp_vices BATCHES=160 OUTPUT=results/b160_default TRAJ_SEEDS=0 ./scripts/train_results.sh
+#                                                                # 655k RMP-VICES with today's default tree
+#   BATCHES=367 OUTPUT=results/b367 TRAJ_SEEDS="" ./scripts/train_results.sh
+#                                                                # the paper's budget (shipped: door only, ~50 min a run)
+#
+# RMP-VICES runs train with rmp_torch.transforms.DEFAULT_TREE_OPTIONS *of the day* and record it in their config;
+# the shipped results/b160 RMP-VICES runs used the joint-limit barrier at nu_b 2000 and the paper's sphere
+# damper (the override in RESULTS.md), results/b160_nu_b0 and the 40-batch runs the first sessions' tree.
 #
 # BATCHES defaults to 40 (164k agent frames per run), a tenth of the paper's 367: see RESULTS.md.
 # A finished run (checkpoints/last.pt at its budget) is resumed as a no-op, so the script can be re-run.
