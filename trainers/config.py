@@ -343,6 +343,17 @@ def tree_variant(options: Mapping[str, Any] | None) -> str:
     return ", ".join(f"{key}={_short(mine.get(key, '-'))}" for key in keys if mine.get(key, "-") != default.get(key, "-"))
 
 
+def variant_label(controller: str, variant: str) -> str:
+    """A controller's name with its tree variant, ``"rmp_vices [joint_limit.nu_b=0]"`` (just the name without one)."""
+    return controller + (f" [{variant}]" if variant else "")
+
+
+def split_variant_label(label: str) -> tuple[str, str]:
+    """Inverse of :func:`variant_label`: ``(controller, variant)``, ``variant`` ``""`` without one."""
+    controller, sep, rest = label.partition(" [")
+    return controller, rest[:-1] if sep else ""
+
+
 def _flatten(options: Mapping[str, Any], prefix: str = "", whole: set[str] = frozenset()) -> dict[str, Any]:
     """``{"a": {"b": 1}}`` → ``{"a.b": 1}``; top-level keys in ``whole`` stay one entry."""
     flat: dict[str, Any] = {}

@@ -30,7 +30,16 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import ExplorationType, set_exploration_type
 
 from trainers.checkpoint import LAST, load_checkpoint
-from trainers.config import LEGACY_TREE_OPTIONS, ConfigError, canonical_tree_options, run_tree_options, tree_variant, upgrade_run_config
+from trainers.config import (
+    LEGACY_TREE_OPTIONS,
+    ConfigError,
+    canonical_tree_options,
+    run_tree_options,
+    split_variant_label,
+    tree_variant,
+    upgrade_run_config,
+    variant_label,
+)
 from trainers.environment import make_env, obs_norm
 from trainers.models import build_actor
 from trainers.plots import plot_collision_forces, plot_training_curves
@@ -252,7 +261,7 @@ def table_rows(results: list[EvalResult]) -> list[dict[str, object]]:
     order = {"traj": 0, "door": 1, "block": 2}
     controllers = {"vices": 0, "rmp_vices": 1, "rmp_vices_metric_action": 2, "rmp_vices_metric_grad": 3}
     for (controller, task, frames), rs in sorted(
-        groups.items(), key=lambda kv: (kv[0][2], controllers.get(kv[0][0].split(" [")[0], 9), order.get(kv[0][1], 9), kv[0][0])
+        groups.items(), key=lambda kv: (kv[0][2], controllers.get(split_variant_label(kv[0][0])[0], 9), order.get(kv[0][1], 9), kv[0][0])
     ):
         rewards = np.concatenate([r.rewards for r in rs])
         n = len(rewards)
@@ -274,7 +283,7 @@ def table_rows(results: list[EvalResult]) -> list[dict[str, object]]:
 
 def _label(result: EvalResult) -> str:
     """The controller's name, with its tree variant if the run's tree is not today's default (``rmp_vices [...]``)."""
-    return result.controller + (f" [{result.variant}]" if result.variant else "")
+    return variant_label(result.controller, result.variant)
 
 
 _NAMES = {
@@ -314,8 +323,8 @@ def write_table(rows: list[dict[str, object]], out_dir: Path) -> tuple[Path, Pat
 
 def _name(label: str) -> str:
     """``"rmp_vices [joint_limit.nu_b=0]"`` → ``"RMP-VICES [joint_limit.nu_b=0]"``."""
-    controller, sep, variant = label.partition(" [")
-    return _NAMES.get(controller, controller) + (f" [{variant}" if sep else "")
+    controller, variant = split_variant_label(label)
+    return variant_label(_NAMES.get(controller, controller), variant)
 
 
 def _frames_label(frames: int) -> str:

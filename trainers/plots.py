@@ -19,6 +19,7 @@ matplotlib.use("Agg")  # files only; never needs a display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from trainers.config import split_variant_label, variant_label  # noqa: E402
 from trainers.logs import read_scalar  # noqa: E402
 
 COLORS = {"vices": "tab:red", "rmp_vices": "tab:blue", "rmp_vices_metric_action": "tab:green", "rmp_vices_metric_grad": "tab:purple"}
@@ -44,8 +45,8 @@ def _label(key: str) -> str:
     """A plot group ``controller``, ``controller [tree variant]``, each optionally ``@budget``
     (trainers.evaluate.budget_keys) → legend text."""
     label, _, budget = key.partition("@")
-    controller, sep, variant = label.partition(" [")
-    return LABELS.get(controller, controller) + (f" [{variant}" if sep else "") + (f", {budget} frames" if budget else "")
+    controller, variant = split_variant_label(label)
+    return variant_label(LABELS.get(controller, controller), variant) + (f", {budget} frames" if budget else "")
 
 
 def _frames_of(budget: str) -> float:
