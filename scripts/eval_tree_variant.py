@@ -25,7 +25,7 @@ from omegaconf import OmegaConf  # noqa: E402
 
 import trainers.evaluate as evaluate  # noqa: E402
 from rmp_torch.robots import jaco2  # noqa: E402
-from trainers.config import run_tree_options, upgrade_run_config  # noqa: E402
+from trainers.config import run_tree_options  # noqa: E402
 
 
 def main() -> None:
@@ -46,7 +46,7 @@ def main() -> None:
         state = load(path)
         if state["cfg"]["controller"]["name"] != "rmp_vices":  # other kinds have their own kwargs (learn_metric, …)
             raise SystemExit(f"--checkpoint must be an RMP-VICES run, got controller {state['cfg']['controller']['name']!r}")
-        trained = run_tree_options(upgrade_run_config(OmegaConf.create(state["cfg"])))
+        trained = run_tree_options(OmegaConf.create(state["cfg"]))  # upgrades a run saved before pinning
         state["cfg"]["controller"]["kwargs"]["tree_options"] = {**trained, **options}
         return state
 

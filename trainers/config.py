@@ -286,8 +286,9 @@ def upgrade_run_config(cfg: DictConfig) -> DictConfig:
     if field is None:
         return cfg
     given = OmegaConf.select(cfg, field)
-    options = complete_tree_options(OmegaConf.to_container(given, resolve=True) if given else LEGACY_TREE_OPTIONS)
-    if given and OmegaConf.to_container(given, resolve=True) == options:
+    saved = OmegaConf.to_container(given, resolve=True) if given else None
+    options = complete_tree_options(saved or LEGACY_TREE_OPTIONS)
+    if saved == options:
         return cfg
     upgraded = copy.deepcopy(cfg)
     with open_dict(upgraded):

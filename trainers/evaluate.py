@@ -203,12 +203,15 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
     path = Path(path)
     file = path / "checkpoints" / LAST if path.is_dir() else path
     run = _run_dir_of(path)
-    tree = _tree_fields(upgrade_run_config(OmegaConf.create(load_checkpoint(file)["cfg"])))
+    tree = _tree_fields(OmegaConf.create(load_checkpoint(file)["cfg"]))  # run_tree_options upgrades old configs
     cache = run / "evaluation" / f"result_{file.stem}_s{seed}_e{episodes}_t{episode_steps or 'cfg'}_n{num_envs}.npz"
     if cache.exists() and cache.stat().st_mtime >= file.stat().st_mtime:
         data = np.load(cache, allow_pickle=False)
-        cached_tree = str(data["tree_options"].item()) if "tree_options" in data else _LEGACY_CACHE_TREE.get(tree["tree_options"])
-        if cached_tree == tree["tree_options"]:
+        if "tree_options" in data:
+            same_tree = str(data["tree_options"].item()) == tree["tree_options"]
+        else:  # written before the key existed: valid only for the trees of that time
+            same_tree = tree["tree_options"] in _TREES_BEFORE_THE_KEY
+        if same_tree:
             meta = {k: data[k].item() for k in ("task", "controller", "seed", "frames")}
             arrays = {k: data[k] for k in ("rewards", "lengths", "collisions", "joint_limits", "forces", "sphere_centers")}
             return EvalResult(
@@ -239,13 +242,10 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
     return result
 
 
-#: Caches written before the tree options were stored: what such a file's run was evaluated with, by what the
-#: run's config resolves to now (old configs upgrade to LEGACY_TREE_OPTIONS; VICES has none); canonical form
-#: (:func:`trainers.config.canonical_tree_options`: build defaults dropped), as stored in the files.
-_LEGACY_CACHE_TREE = {
-    json.dumps(None): json.dumps(None),
-    json.dumps(LEGACY_TREE_OPTIONS, sort_keys=True): json.dumps(LEGACY_TREE_OPTIONS, sort_keys=True),
-}
+#: The trees a cache written before the tree options were stored can hold, in the stored (canonical, JSON) form:
+#: no tree (VICES) or LEGACY_TREE_OPTIONS (every RMP-VICES run of that time; :func:`trainers.config.canonical_tree_options`
+#: drops the build defaults, so the completed legacy options come out as LEGACY_TREE_OPTIONS).
+_TREES_BEFORE_THE_KEY = frozenset({json.dumps(None), json.dumps(LEGACY_TREE_OPTIONS, sort_keys=True)})
 
 
 # ---- Table I ---------------------------------------------------------------------------------------
