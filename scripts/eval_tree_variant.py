@@ -21,11 +21,9 @@ import os
 
 os.environ.setdefault("RL_WARNINGS", "0")
 
-from omegaconf import OmegaConf  # noqa: E402
-
-import trainers.evaluate as evaluate  # noqa: E402
 from rmp_torch.robots import jaco2  # noqa: E402
-from trainers.config import run_tree_options  # noqa: E402
+from trainers.config import ConfigError  # noqa: E402
+from trainers.evaluate import evaluate_checkpoint  # noqa: E402
 
 
 def main() -> None:
@@ -40,23 +38,16 @@ def main() -> None:
     damping = options.get("damping", {})
     if damping.get("posture") == "home":
         damping["posture"] = [float(x) for x in jaco2().home]
-    load = evaluate.load_checkpoint
-
-    def load_with_variant(path):
-        state = load(path)
-        if state["cfg"]["controller"]["name"] != "rmp_vices":  # other kinds have their own kwargs (learn_metric, …)
-            raise SystemExit(f"--checkpoint must be an RMP-VICES run, got controller {state['cfg']['controller']['name']!r}")
-        trained = run_tree_options(OmegaConf.create(state["cfg"]))  # upgrades a run saved before pinning
-        state["cfg"]["controller"]["kwargs"]["tree_options"] = {**trained, **options}
-        return state
-
-    evaluate.load_checkpoint = load_with_variant  # evaluate_checkpoint reads the checkpoint through this name
-    result = evaluate.evaluate_checkpoint(args.checkpoint, episodes=args.episodes, num_envs=args.num_envs, seed=args.seed)
+    try:
+        result = evaluate_checkpoint(args.checkpoint, episodes=args.episodes, num_envs=args.num_envs, seed=args.seed, tree_options=options)
+    except ConfigError as error:
+        raise SystemExit(f"--tree-options / --checkpoint: {error}") from None
     print(
         json.dumps(
             {
                 "checkpoint": args.checkpoint,
                 "tree_options": json.loads(args.tree_options),
+                "variant": result.variant,
                 "episodes": len(result.rewards),
                 "reward_mean": round(float(result.rewards.mean()), 1),
                 "reward_std": round(float(result.rewards.std()), 1),

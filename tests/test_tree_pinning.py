@@ -32,7 +32,15 @@ from trainers.config import (
     upgrade_run_config,
     validate_train_config,
 )
-from trainers.evaluate import EvalResult, _eval_env, cached_evaluate_checkpoint, load_policy, table_rows, write_table
+from trainers.evaluate import (
+    EvalResult,
+    _eval_env,
+    cached_evaluate_checkpoint,
+    load_policy,
+    table_rows,
+    with_deployed_tree,
+    write_table,
+)
 from trainers.ppo import PPOTrainer
 
 TINY = ["env.compile_tree=false", "env.num_envs=2", "env.episode_steps=4", "env.ticks=2", "collector.frames_per_batch=8"]
@@ -193,3 +201,21 @@ def test_tree_variant_labels_and_table_rows_keep_trees_apart(tmp_path):
 def test_bad_tree_options_name_the_field(overrides, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         validate_train_config(compose_config("train", overrides))
+
+
+def test_a_policy_deploys_under_another_tree_and_the_result_names_it(runs):
+    state = load_checkpoint(runs["rmp"])
+    joint_limit = {**transforms.DEFAULT_TREE_OPTIONS["joint_limit"], "nu_b": 7.0}
+    deployed = with_deployed_tree(state, {"joint_limit": joint_limit})
+    assert _joint_limit_nu_b(deployed) == 7.0  # the env that runs has the deployed leaf
+    kept = deployed["cfg"]["controller"]["kwargs"]["tree_options"]
+    assert {k: v for k, v in kept.items() if k != "joint_limit"} == {
+        k: v for k, v in state["cfg"]["controller"]["kwargs"]["tree_options"].items() if k != "joint_limit"
+    }  # the other options stay the run's own
+    assert state["cfg"]["controller"]["kwargs"]["tree_options"]["joint_limit"]["nu_b"] != 7.0  # not mutated
+    result = evaluate_module.evaluate_checkpoint(runs["rmp"], **EVAL, tree_options={"joint_limit": joint_limit})
+    assert result.variant == "joint_limit.nu_b=7" and json.loads(result.tree_options)["joint_limit"]["nu_b"] == 7.0
+    with pytest.raises(ConfigError, match=r"tree_options\.no_such_leaf"):
+        with_deployed_tree(state, {"no_such_leaf": 1})
+    with pytest.raises(ConfigError, match="rmp_vices run.*'vices'"):
+        with_deployed_tree(load_checkpoint(runs["vices"]), {"joint_damping": False})

@@ -167,7 +167,7 @@ def validate_train_config(cfg: DictConfig) -> None:
 
     _check_kwargs("task.env_kwargs", cfg.task.env_kwargs, [getattr(envs, cfg.task.env_class), JacoBatchedEnv.__init__])
     _validate_controller(cfg)
-    _validate_tree_options(cfg)
+    validate_tree_options(cfg)
     if cfg.resume not in ("auto", "never", "always"):
         raise ConfigError(f"'resume' must be auto, never or always, got {cfg.resume!r}")
 
@@ -203,7 +203,7 @@ def _validate_controller(cfg: DictConfig) -> None:
         raise ConfigError(f"'controller.policy.noise' must be one of {list(NOISE_TYPES)}, got {policy.noise!r}")
 
 
-def _validate_tree_options(cfg: DictConfig) -> None:
+def validate_tree_options(cfg: DictConfig) -> None:
     """The tree options (:func:`tree_options_field`), if given, must be ``build_rmp_vices_tree`` options."""
     field = tree_options_field(cfg)
     options = OmegaConf.select(cfg, field) if field else None

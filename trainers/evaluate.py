@@ -17,16 +17,19 @@ with ``gif=true``, ``rollout_{task}_{controller}.gif``.
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import math
 from collections import defaultdict
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 from torchrl.envs import ExplorationType, set_exploration_type
 
 from trainers.checkpoint import LAST, load_checkpoint
@@ -38,6 +41,7 @@ from trainers.config import (
     split_variant_label,
     tree_variant,
     upgrade_run_config,
+    validate_tree_options,
     variant_label,
 )
 from trainers.environment import make_env, obs_norm
@@ -135,10 +139,23 @@ def _seed_episodes(env, seed: int, first: int) -> None:
 
 
 def evaluate_checkpoint(
-    path: str | Path, *, episodes: int = 100, episode_steps: int | None = None, num_envs: int = 20, seed: int = 12345
+    path: str | Path,
+    *,
+    episodes: int = 100,
+    episode_steps: int | None = None,
+    num_envs: int = 20,
+    seed: int = 12345,
+    tree_options: Mapping[str, Any] | None = None,
 ) -> EvalResult:
-    """Run the protocol (module docstring) on one checkpoint file or run directory."""
+    """Run the protocol (module docstring) on one checkpoint file or run directory.
+
+    ``tree_options``: deploy the trained policy under another RMP tree (an ``rmp_vices`` run only): these
+    ``build_rmp_vices_tree`` options replace, per top-level key, the ones the run was trained with.  The
+    result's ``tree_options`` / ``variant`` then name the tree deployed.
+    """
     state = load_checkpoint(path)
+    if tree_options is not None:
+        state = with_deployed_tree(state, tree_options)
     cfg, actor = load_policy(state)
     steps = int(episode_steps or cfg.env.episode_steps)
     n = min(num_envs, episodes)
@@ -179,6 +196,24 @@ def evaluate_checkpoint(
         sphere_centers=take["sphere_centers"],
         **_tree_fields(cfg),
     )
+
+
+def with_deployed_tree(state: dict, tree_options: Mapping[str, Any]) -> dict:
+    """A checkpoint ``state`` whose config builds ``tree_options`` over the run's own tree (per top-level key).
+
+    Raises:
+        ConfigError: the run is not an ``rmp_vices`` run (other controllers have no tree, or build theirs from
+            other keys), or an option is not a ``build_rmp_vices_tree`` parameter.
+    """
+    name = state["cfg"]["controller"]["name"]
+    if name != "rmp_vices":
+        raise ConfigError(f"'tree_options' can only be deployed on an rmp_vices run, this checkpoint is {name!r}")
+    trained = run_tree_options(OmegaConf.create(state["cfg"]))  # the tree it was trained with (upgraded if old)
+    cfg = OmegaConf.create(state["cfg"])
+    with open_dict(cfg):
+        cfg.controller.kwargs.tree_options = {**trained, **copy.deepcopy(dict(tree_options))}
+    validate_tree_options(cfg)
+    return {**state, "cfg": OmegaConf.to_container(cfg)}
 
 
 def _tree_fields(cfg: DictConfig) -> dict[str, str]:
