@@ -95,17 +95,21 @@ class _Attractor(Leaf):
     """
 
     goal_shape: tuple[int, ...] = (3,)
+    #: context keys used when ``goal_key`` / ``stiffness_key`` are not given
+    default_goal_key: str = "goal"
+    default_stiffness_key: str = "stiffness"
 
     def __init__(
         self,
-        goal_key: str,
-        stiffness_key: str,
+        goal_key: str | None = None,
+        stiffness_key: str | None = None,
         damping_ratio: float = 1.0,
         weight: float = 1.0,
         metric_key: str | None = None,
     ) -> None:
         super().__init__()
-        self.goal_key, self.stiffness_key = goal_key, stiffness_key
+        self.goal_key = self.default_goal_key if goal_key is None else goal_key
+        self.stiffness_key = self.default_stiffness_key if stiffness_key is None else stiffness_key
         self.damping_ratio, self.weight = damping_ratio, weight
         self.metric_key = metric_key
 
@@ -141,16 +145,8 @@ class ImpedanceAttractor(_Attractor):
     """
 
     goal_shape = (3,)
-
-    def __init__(
-        self,
-        goal_key: str = "goal_position",
-        stiffness_key: str = "stiffness_position",
-        damping_ratio: float = 1.0,
-        weight: float = 1.0,
-        metric_key: str | None = None,
-    ) -> None:
-        super().__init__(goal_key, stiffness_key, damping_ratio, weight, metric_key)
+    default_goal_key = "goal_position"
+    default_stiffness_key = "stiffness_position"
 
     def task_error(self, x: Tensor, goal: Tensor) -> Tensor:
         return goal - x
@@ -164,16 +160,8 @@ class OrientationAttractor(_Attractor):
     """
 
     goal_shape = (3, 3)
-
-    def __init__(
-        self,
-        goal_key: str = "goal_rotation",
-        stiffness_key: str = "stiffness_rotation",
-        damping_ratio: float = 1.0,
-        weight: float = 1.0,
-        metric_key: str | None = None,
-    ) -> None:
-        super().__init__(goal_key, stiffness_key, damping_ratio, weight, metric_key)
+    default_goal_key = "goal_rotation"
+    default_stiffness_key = "stiffness_rotation"
 
     def task_error(self, x: Tensor, goal: Tensor) -> Tensor:
         return orientation_error(x, goal)
