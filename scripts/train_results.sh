@@ -7,10 +7,12 @@
 #                                                                # issue 6: door x seeds 0-2 and traj x seed 0 each
 #   BATCHES=160 OUTPUT=results/b160 TRAJ_SEEDS=0 ./scripts/train_results.sh
 #                                                                # 160 batches (655k frames): tasks x both x seed 0
-#   CONTROLLERS=rmp_vices BATCHES=160 OUTPUT=results/b160_default TRAJ_SEEDS=0 ./scripts/train_results.sh
+#   CONTROLLERS=rmp_vices BATCHES=160 OUTPUT=results/b160_default ./scripts/train_results.sh
 #                                                                # 655k RMP-VICES with today's default tree
-#   BATCHES=367 OUTPUT=results/b367 TRAJ_SEEDS="" ./scripts/train_results.sh
-#                                                                # the paper's budget (shipped: door only, ~50 min a run)
+#   BATCHES=367 OUTPUT=results/b367 TASKS=door ./scripts/train_results.sh
+#   CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367 TASKS=door DOOR_SEEDS="1 2" TRAJ_SEEDS="" ./scripts/train_results.sh
+#                                                                # the paper's budget, as shipped: door (RMP-VICES seeds 0-2,
+#                                                                #   VICES seed 0) and traj x seeds 0-2; ~30 min a run, 2 at a time
 #
 # RMP-VICES runs train with rmp_torch.transforms.DEFAULT_TREE_OPTIONS *of the day* and record it in their config;
 # the shipped results/b160 RMP-VICES runs used the joint-limit barrier at nu_b 2000 and the paper's sphere
@@ -22,6 +24,8 @@ set -euo pipefail
 BATCHES=${BATCHES:-40}
 OUTPUT=${OUTPUT:-results}
 TRAJ_SEEDS=${TRAJ_SEEDS-0 1 2}  # set but empty: no traj runs
+TASKS=${TASKS-door block}       # besides traj: door (seeds DOOR_SEEDS) and block (seed 0); set but empty: none
+DOOR_SEEDS=${DOOR_SEEDS:-0}
 run() {
   python -m trainers train task="$1" controller="$2" seed="$3" collector.batches="$BATCHES" logger.progress=false output_dir="$OUTPUT"
 }
@@ -32,7 +36,11 @@ for controller in ${CONTROLLERS:-vices rmp_vices}; do
       run traj "$controller" 0
       ;;
     *)
-      for task in door block; do run "$task" "$controller" 0; done
+      for task in $TASKS; do
+        seeds=0
+        if [ "$task" = door ]; then seeds=$DOOR_SEEDS; fi
+        for seed in $seeds; do run "$task" "$controller" "$seed"; done
+      done
       for seed in $TRAJ_SEEDS; do run traj "$controller" "$seed"; done
       ;;
   esac
