@@ -105,7 +105,7 @@ def plot_training_curves(runs, path: Path) -> Path:
     """Fig. 5 from ``runs``: ``(task, group, seed, run_dir)`` tuples (one per seed; group: a controller, or
     ``controller@budget`` from :func:`trainers.evaluate.budget_keys`)."""
     tasks = _tasks(task for task, *_ in runs)
-    fig, axes = plt.subplots(len(CURVES), len(tasks), figsize=(4.5 * len(tasks), 2.8 * len(CURVES)), squeeze=False, sharex="col")
+    fig, axes = plt.subplots(len(CURVES), len(tasks), figsize=(6.0 * len(tasks), 2.8 * len(CURVES)), squeeze=False, sharex="col")
     for col, task in enumerate(tasks):
         controllers = sorted({c for t, c, *_ in runs if t == task})
         for row, (name, label) in enumerate(CURVES):
@@ -124,11 +124,13 @@ def plot_training_curves(runs, path: Path) -> Path:
             ax.set_ylabel(label)
             if row == 0:
                 ax.set_title(LABELS.get(task, task))
-            if ax.get_legend_handles_labels()[0]:
-                ax.legend(fontsize=8)
             if row == len(CURVES) - 1:
                 ax.set_xlabel("agent frames")
+                # one legend per column, under it: every row of a column has the same series, and a legend
+                # inside the axes hides the curves once there are many budgets and trees (evaluate --all)
+                if ax.get_legend_handles_labels()[0]:
+                    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=1, frameon=False)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
