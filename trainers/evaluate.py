@@ -17,7 +17,6 @@ with ``gif=true``, ``rollout_{task}_{controller}.gif``.
 
 from __future__ import annotations
 
-import copy
 import csv
 import json
 import math
@@ -39,6 +38,7 @@ from trainers.config import (
     canonical_tree_options,
     run_tree_options,
     split_variant_label,
+    tree_options_field,
     tree_variant,
     upgrade_run_config,
     validate_tree_options,
@@ -149,7 +149,7 @@ def evaluate_checkpoint(
 ) -> EvalResult:
     """Run the protocol (module docstring) on one checkpoint file or run directory.
 
-    ``tree_options``: deploy the trained policy under another RMP tree (an ``rmp_vices`` run only): these
+    ``tree_options``: deploy the trained policy under another RMP tree (a run with a tree, not VICES): these
     ``build_rmp_vices_tree`` options replace, per top-level key, the ones the run was trained with.  The
     result's ``tree_options`` / ``variant`` then name the tree deployed.
     """
@@ -199,19 +199,21 @@ def evaluate_checkpoint(
 
 
 def with_deployed_tree(state: dict, tree_options: Mapping[str, Any]) -> dict:
-    """A checkpoint ``state`` whose config builds ``tree_options`` over the run's own tree (per top-level key).
+    """A checkpoint ``state`` whose config builds ``tree_options`` over the run's own tree (per top-level key),
+    at the run's tree-options field (:func:`trainers.config.tree_options_field`).
 
     Raises:
-        ConfigError: the run is not an ``rmp_vices`` run (other controllers have no tree, or build theirs from
-            other keys), or an option is not a ``build_rmp_vices_tree`` parameter.
+        ConfigError: the run's controller has no RMP tree (VICES), or an option is not a
+            ``build_rmp_vices_tree`` parameter.
     """
-    name = state["cfg"]["controller"]["name"]
-    if name != "rmp_vices":
-        raise ConfigError(f"'tree_options' can only be deployed on an rmp_vices run, this checkpoint is {name!r}")
-    trained = run_tree_options(OmegaConf.create(state["cfg"]))  # the tree it was trained with (upgraded if old)
     cfg = OmegaConf.create(state["cfg"])
+    field = tree_options_field(cfg)
+    if field is None:
+        name = cfg.controller.name
+        raise ConfigError(f"'tree_options' can only be deployed on an rmp_vices run (a tree), this checkpoint is {name!r}")
+    trained = run_tree_options(cfg)  # the tree it was trained with (upgraded if old)
     with open_dict(cfg):
-        cfg.controller.kwargs.tree_options = {**trained, **copy.deepcopy(dict(tree_options))}
+        OmegaConf.update(cfg, field, {**trained, **tree_options}, merge=False)  # a fresh node: no aliasing
     validate_tree_options(cfg)
     return {**state, "cfg": OmegaConf.to_container(cfg)}
 
