@@ -9,10 +9,11 @@
 #                                                                # 160 batches (655k frames): tasks x both x seed 0
 #   CONTROLLERS=rmp_vices BATCHES=160 OUTPUT=results/b160_default ./scripts/train_results.sh
 #                                                                # 655k RMP-VICES with today's default tree
-#   BATCHES=367 OUTPUT=results/b367 TASKS=door ./scripts/train_results.sh
-#   CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367 TASKS=door DOOR_SEEDS="1 2" TRAJ_SEEDS="" ./scripts/train_results.sh
+#   BATCHES=367 OUTPUT=results/b367 TASKS=door DOOR_SEEDS="0 1" ./scripts/train_results.sh
+#   CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367 TASKS=door DOOR_SEEDS=2 TRAJ_SEEDS="" ./scripts/train_results.sh
 #                                                                # the paper's budget, as shipped: door (RMP-VICES seeds 0-2,
-#                                                                #   VICES seed 0) and traj x seeds 0-2; ~30 min a run, 2 at a time
+#                                                                #   VICES seeds 0-1) and traj x both x seeds 0-2;
+#                                                                #   ~20-30 min a run, 2 at a time
 #
 # RMP-VICES runs train with rmp_torch.transforms.DEFAULT_TREE_OPTIONS *of the day* and record it in their config;
 # the shipped results/b160 RMP-VICES runs used the joint-limit barrier at nu_b 2000 and the paper's sphere
