@@ -1,0 +1,135 @@
+"""Can the controllers open the door and push the block at all?  Scripted plans issued as VICES actions, through the envs.
+
+``tests/test_door_block.py`` shows with a hand-written Jacobian-transpose controller on the raw MuJoCo
+model that the door can be opened (hook the hand between the grip and the panel, then pull along the
+hinge arc) and the block pushed (stand behind it, push along the line to the goal).  Here the same plans
+go through the controller transforms the agent uses (one VICES action per agent step, maximum
+stiffness), so a controller whose extra behaviours forbid the motion fails here instead of showing up
+as a low trained reward.  This is how the sixth session found that the
+plane dampers without a cutoff (the paper's eq. 6 metric weighs every approaching control point at any
+distance) kept the hand out of the hook and the door shut (0.03 rad), and the block nearly still (2.1 cm);
+RESULTS.md, "The plane dampers' range".
+
+Oracles: the door's hinge angle and the block's position read from MuJoCo, against the success angle of the
+door reward and the block's start.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs.utils import step_mdp
+
+from envs import block as B
+from envs import door as D
+from envs.block_env import BlockEnv
+from envs.door_env import DoorEnv
+from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE
+from rmp_torch.transforms import controlled_env
+
+AGENT_DT = 0.05  # s: 5 control ticks of 10 ms (configs/train.yaml)
+HOOK = np.array([-0.08, D.HANDLE_OFFSET - 0.072])  # door frame (x out of the panel, y along it), as test_door_block
+HOOK_Z = D.HANDLE_Z - 0.07
+
+
+def on_arc(theta: float, pull: float = 0.04) -> np.ndarray:
+    """World point of the hook, swung with the door to ``theta`` rad and ``pull`` m past it towards the robot."""
+    c, s = np.cos(theta), np.sin(theta)
+    v = HOOK - [pull, 0.0]
+    hinge = np.asarray(D.HINGE_XY)
+    return np.array([hinge[0] + c * v[0] - s * v[1], hinge[1] + s * v[0] + c * v[1], HOOK_Z])
+
+
+def door_waypoints() -> list[tuple[np.ndarray, float]]:
+    """``(EE target m, seconds)``: reach over the hook, drop in, pull along the arc to 1.4 rad, hold."""
+    waypoints = [(D.BASE_POS + [0.40, -0.02, 0.30], 0.8), (on_arc(0.0, 0.0) + [0, 0, 0.22], 0.8), (on_arc(0.0, 0.0), 0.8)]
+    return waypoints + [(on_arc(a), 0.5) for a in np.linspace(0.15, 1.4, 12)] + [(on_arc(1.4), 3.0)]
+
+
+def block_waypoints(start: np.ndarray, goal: np.ndarray) -> list[tuple[np.ndarray, float]]:
+    """``(EE target m, seconds)``: over the stance behind the block, down, push to the goal, hold (test_door_block's plan)."""
+    u = (goal - start) / np.linalg.norm(goal - start)
+    stance = start - u * (B.BLOCK_HALF + 0.045 + 0.02)
+    end = goal - u * (B.BLOCK_HALF + 0.045 - 0.01)
+    stance[2] = end[2] = B.BLOCK_Z + 0.005  # the hand's rounded tip 2 cm above the table
+    return [(D.BASE_POS + [0.40, -0.02, 0.15], 0.8), (stance + [0, 0, 0.12], 1.0), (stance, 1.0), (end, 3.0), (end, 0.5)]
+
+
+def scripted_targets(start: np.ndarray, waypoints: list[tuple[np.ndarray, float]]) -> list[np.ndarray]:
+    """One end-effector target per agent step along straight, smooth-step timed segments from ``start``."""
+    targets = []
+    for goal, seconds in waypoints:
+        n = int(round(seconds / AGENT_DT))
+        for i in range(n):
+            s = (i + 1) / n
+            targets.append(start + (goal - start) * (3 * s * s - 2 * s**3))  # smooth-step timing
+        start = goal
+    return targets
+
+
+def scripted_action(ee: np.ndarray, rot: np.ndarray, target: np.ndarray, target_rot: np.ndarray) -> np.ndarray:
+    """The 12-D VICES action towards ``target`` (keeping ``target_rot``) at the highest stiffness."""
+    rot_error = 0.5 * np.cross(rot.T, target_rot.T).sum(axis=0)  # VICES orientation error, world frame
+    return np.concatenate([np.clip((target - ee) / POSITION_SCALE, -1, 1), np.clip(rot_error / ROTATION_SCALE, -1, 1), np.ones(6)])
+
+
+def run_plan(env, td, waypoints, progress) -> tuple[float, bool, int, int]:
+    """Issue the plan's actions (one env); ``(largest progress(), episode ended, collisions, joint-limit events)``."""
+    target_rot = td.get(("robot", "ee_rotation"))[0].double().numpy()
+    targets = scripted_targets(td.get(("robot", "ee_position"))[0].double().numpy(), waypoints)
+    largest, ended, nxt = -np.inf, False, td
+    with torch.no_grad():
+        for target in targets:
+            ee = td.get(("robot", "ee_position"))[0].double().numpy()
+            rot = td.get(("robot", "ee_rotation"))[0].double().numpy()
+            action = scripted_action(ee, rot, target, target_rot)
+            td.set("action", torch.as_tensor(action, dtype=env.base_env.float_dtype)[None])
+            td = env.step(td)
+            nxt = td.get("next")
+            largest = max(largest, progress())
+            if bool(nxt.get("done")[0, 0]):  # success or a safety event
+                ended = True
+                break
+            td = step_mdp(td)
+    return largest, ended, int(nxt.get(("safety", "collision_count"))[0, 0]), int(nxt.get(("safety", "joint_limit_count"))[0, 0])
+
+
+def make(env_class, controller: str, **controller_kwargs):
+    base = env_class(1, seed=0, reset_noise=0.0, substeps=5, ticks_per_agent_step=5, max_ticks=400 * 5)
+    return base, controlled_env(base, controller, ticks=5, **controller_kwargs)
+
+
+def pull_the_door(controller: str, **controller_kwargs) -> tuple[float, bool, int, int]:
+    """The door plan through ``controller``: ``(largest hinge angle rad, success, collisions, joint-limit events)``."""
+    base, env = make(DoorEnv, controller, **controller_kwargs)
+    largest, ended, *counts = run_plan(env, env.reset(), door_waypoints(), lambda: float(base.hinge_angle[0]))
+    success = ended and bool(D.door_success(base.hinge_angle, base.hinge_velocity)[0])  # the episode ends on success
+    env.close()
+    return largest, success, *counts
+
+
+def push_the_block(controller: str, **controller_kwargs) -> tuple[float, int, int]:
+    """The block plan through ``controller``: ``(block-to-goal distance gained m, collisions, joint-limit events)``."""
+    base, env = make(BlockEnv, controller, **controller_kwargs)
+    td = env.reset()
+    start, goal = base.block_start[0].copy(), base.goal_position[0].copy()
+    d0 = float(np.linalg.norm(goal - start))
+    gained, _, *counts = run_plan(env, td, block_waypoints(start, goal), lambda: d0 - float(np.linalg.norm(goal - base.block_position[0])))
+    env.close()
+    return gained, *counts
+
+
+@pytest.mark.parametrize("controller", ["vices", "rmp_vices"])
+def test_scripted_pull_opens_the_door_through_the_controller(controller: str) -> None:
+    largest, success, collisions, joint_limits = pull_the_door(controller)
+    assert (collisions, joint_limits) == (0, 0)
+    assert largest >= D.DoorReward().open_angle, f"{controller}: the door opened to {largest:.3f} rad only"
+    assert success
+
+
+@pytest.mark.parametrize("controller", ["vices", "rmp_vices"])
+def test_scripted_push_moves_the_block_through_the_controller(controller: str) -> None:
+    gained, collisions, joint_limits = push_the_block(controller)
+    assert (collisions, joint_limits) == (0, 0)
+    assert gained > 0.03, f"{controller}: the block came {gained * 100:.1f} cm closer to the goal only"
