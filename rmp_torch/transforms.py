@@ -325,20 +325,18 @@ class VICESTransform(ControllerTransform):
 #: RESULTS.md) it took door collisions 26 → 15 (joint-limit events 16 → 0, reward 3140 → 4245) and
 #: trajectory-following collisions 30 → 5 (reward 9858 → 11462); in ``benchmarks/safety.py`` collisions
 #: stayed at 5 and targets reached rose 200 → 230 (the arm slides around a sphere instead of stalling).
-#: Training envs have no spheres (as in the paper), so the sphere options change deployment only.
-#: The plane dampers (floor, table, door panel; ``collision``) act within 5 cm only, with a small rest metric and
-#: repulsion there.  Eq. 6's metric ``max(−ẋ, 0)² / x⁴`` has no range: every one of the 33 control points moving
-#: towards the table or the door weighs in at any distance, and with ``η = 10`` the sum brakes the whole arm
-#: whenever the hand works near those surfaces.  A scripted plan issued as VICES actions
-#: (``tests/test_door_through_tree.py``) opened the door to 0.03 rad through the uncut tree (VICES: 1.06, success)
-#: and pushed the block 2.1 cm towards its goal (VICES: 9.0 cm); cut off at 20 / 10 / 5 cm the door reached
-#: 0.47 / 0.71 / 1.20 rad.  Trained door policies under the uncut tree opened the door to only 0.35–0.65 rad
-#: (VICES 0.9–1.0).  But with the cutoff alone a door policy trained under it put the wrist (links 5–6) on the
-#: table in 44 of 100 evaluation episodes: a damper without a rest metric lets a persistent push creep in (the
-#: sphere story above).  ``v₀ = 5 mm/s``, ``α = 1 m/s²``, ``ℓ = 1 cm`` took that policy to 10 at deployment;
-#: the scripted plans still open the door (1.10 rad, success) and push the block 8.4 cm.  A heavier floor
-#: (v₀ 1–2 cm/s) kept the hand from working at the table (block 1.7–7.1 cm) and the handle (0.89–0.96 rad).
-#: RESULTS.md, "The plane dampers' range".
+#: Training envs have no spheres (as in the paper), so this changes deployment only.
+#: Planes (floor, table, door panel) keep the paper's damper, measured against the alternatives (sixth session,
+#: RESULTS.md "The plane dampers' range").  Eq. 6's metric has no range, so every control point moving towards the
+#: table or the door brakes the arm at any distance: a scripted door pull through this tree opens the door to
+#: 0.03 rad (VICES 1.06) and a scripted push moves the block 2.1 cm (VICES 9.0; ``tests/test_door_through_tree.py``).
+#: Cut off at 5 cm (``collision={"cutoff": 0.05}``) the scripted plans succeed, but door policies *trained* with
+#: the cutoff collided in 44 and 14 of 100 evaluation episodes (seeds 0, 1; 1.5 M frames; the wrist on the table in
+#: every collision diagnosed) against 3 and 12 with this tree; a rest metric and repulsion inside the 5 cm
+#: (``rest_speed=0.005, repulsion=1.0, length=0.01``) still gave 55 (seed 1, mostly the wrist on the table), against
+#: VICES's 21–33.  A damper that starts at 5 cm is late for a fast approach: alone, ``a = −η ẋ`` brakes 0.5 m/s
+#: to rest over ``ẋ/η`` = 5 cm.  So the range stays the paper's until the hand, which may touch the door, is
+#: guarded apart from the arm.
 #: Runs record the resolved options in their config (``trainers.config.pin_tree_options``), so
 #: changing this dict does not change how an existing checkpoint evaluates.
 DEFAULT_TREE_OPTIONS: dict = {
@@ -346,7 +344,6 @@ DEFAULT_TREE_OPTIONS: dict = {
     "joint_damping": True,
     "damping": {"damping": 2.0, "weight": 0.01},
     "sphere_collision": {"rest_speed": 0.02, "repulsion": 2.0, "length": 0.02, "cutoff": 0.1},
-    "collision": {"cutoff": 0.05, "rest_speed": 0.005, "repulsion": 1.0, "length": 0.01},
 }
 
 

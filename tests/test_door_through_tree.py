@@ -5,10 +5,12 @@ model that the door can be opened (hook the hand between the grip and the panel,
 hinge arc) and the block pushed (stand behind it, push along the line to the goal).  Here the same plans
 go through the controller transforms the agent uses (one VICES action per agent step, maximum
 stiffness), so a controller whose extra behaviours forbid the motion fails here instead of showing up
-as a low trained reward.  This is how the sixth session found that the
-plane dampers without a cutoff (the paper's eq. 6 metric weighs every approaching control point at any
-distance) kept the hand out of the hook and the door shut (0.03 rad), and the block nearly still (2.1 cm);
-RESULTS.md, "The plane dampers' range".
+as a low trained reward.  This is how the sixth session found that the paper's plane dampers (eq. 6
+weighs every approaching control point at any distance) keep the hand out of the hook and the door shut
+(0.03 rad), and the block nearly still (2.1 cm).  The default tree keeps them (a 5 cm range let trained
+policies put the wrist on the table; RESULTS.md, "The plane dampers' range"), so its case is a strict
+``xfail``: it documents the limitation and turns red when a tree change lifts it, to be made a plain pass
+then.  With the plane dampers cut off at 5 cm both plans succeed.
 
 Oracles: the door's hinge angle and the block's position read from MuJoCo, against the success angle of the
 door reward and the block's start.
@@ -120,16 +122,29 @@ def push_the_block(controller: str, **controller_kwargs) -> tuple[float, int, in
     return gained, *counts
 
 
-@pytest.mark.parametrize("controller", ["vices", "rmp_vices"])
-def test_scripted_pull_opens_the_door_through_the_controller(controller: str) -> None:
-    largest, success, collisions, joint_limits = pull_the_door(controller)
+#: (controller, transform options): VICES, RMP-VICES with the default tree, and with the plane dampers cut off at 5 cm
+CASES = [
+    pytest.param("vices", {}, id="vices"),
+    pytest.param(
+        "rmp_vices",
+        {},
+        id="rmp_vices-default",
+        marks=pytest.mark.xfail(strict=True, reason="the paper's plane dampers brake the arm near the door and table"),
+    ),
+    pytest.param("rmp_vices", {"tree_options": {"collision": {"cutoff": 0.05}}}, id="rmp_vices-plane-cutoff"),
+]
+
+
+@pytest.mark.parametrize(("controller", "options"), CASES)
+def test_scripted_pull_opens_the_door_through_the_controller(controller: str, options: dict) -> None:
+    largest, success, collisions, joint_limits = pull_the_door(controller, **options)
     assert (collisions, joint_limits) == (0, 0)
     assert largest >= D.DoorReward().open_angle, f"{controller}: the door opened to {largest:.3f} rad only"
     assert success
 
 
-@pytest.mark.parametrize("controller", ["vices", "rmp_vices"])
-def test_scripted_push_moves_the_block_through_the_controller(controller: str) -> None:
-    gained, collisions, joint_limits = push_the_block(controller)
+@pytest.mark.parametrize(("controller", "options"), CASES)
+def test_scripted_push_moves_the_block_through_the_controller(controller: str, options: dict) -> None:
+    gained, collisions, joint_limits = push_the_block(controller, **options)
     assert (collisions, joint_limits) == (0, 0)
     assert gained > 0.03, f"{controller}: the block came {gained * 100:.1f} cm closer to the goal only"

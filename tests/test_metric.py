@@ -98,16 +98,11 @@ def test_metric_parameters_identity_at_zero_and_numpy_cholesky() -> None:
 # ---------------------------------------------------------------------------------------------
 # §1 leaves: metric inputs, natural-form force, pullback, gradcheck
 # ---------------------------------------------------------------------------------------------
-#: The paper's dampers, without the default cutoffs (5 cm planes, 10 cm spheres): the test states have nothing that
-#: close, and the collision-scale checks need active damper terms.
-UNCUT = {"collision": None, "sphere_collision": None}
-
-
 @functools.lru_cache(maxsize=1)
 def _state_and_contexts():
     env, state = moving_state()
-    fixed = RMPVICESTransform(env.robot, tree_options=UNCUT)
-    learned = RMPVICESTransform(env.robot, learn_metric=True, tree_options=UNCUT)
+    fixed = RMPVICESTransform(env.robot)
+    learned = RMPVICESTransform(env.robot, learn_metric=True)
     action = torch.tensor(np.random.default_rng(2).uniform(-0.8, 0.8, (3, 25)))
     s = {k: state["robot", k] for k in ("q", "qd", "ee_position", "ee_rotation")}
     context = tree_context(state, learned.command_from_action(action, s))
@@ -270,7 +265,7 @@ def test_inverse_dynamics_transform_holds_the_acceleration() -> None:
 
 def _policy(obs_size: int, robot, seed: int = 0, **options) -> StructuredRMPPolicy:
     torch.manual_seed(seed)
-    return StructuredRMPPolicy(obs_size, robot, **{"tree_options": UNCUT, **options}).double()
+    return StructuredRMPPolicy(obs_size, robot, **options).double()
 
 
 def test_structured_actor_with_neutral_metric_reproduces_rmp_vices() -> None:

@@ -35,9 +35,6 @@ from trainers.structured import METRIC_KEY, POLICY_IN_KEYS, InverseDynamicsTrans
 TINY = ["task=door", "controller=rmp_vices_metric_grad", "env.num_envs=2", "env.episode_steps=4", "env.ticks=2"]
 TINY += ["collector.frames_per_batch=8", "collector.batches=2", "loss.mini_batch_size=4", "loss.ppo_epochs=2"]
 TINY += ["checkpoint.every=1", "logger.progress=false"]
-# the paper's plane damper, without the default 5 cm cutoff: 4 agent steps from home stay farther than that from the
-# table and the panel, and the collision scale must get a gradient from an active damper
-TINY += ["+controller.policy.tree_options.collision=null"]
 METRIC_HEAD = ("module.0.module.metric_head.weight", "module.0.module.metric_head.bias")
 
 
@@ -111,10 +108,9 @@ def test_evaluate_writes_a_table_i_row(trained):
         rows = list(csv.DictReader(f))
     assert len(rows) == 1
     row = rows[0]
-    # labelled with its tree: the uncut plane damper of TINY differs from today's default
-    assert (row["controller"], row["task"], row["runs"], row["episodes"]) == ("rmp_vices_metric_grad [collision=None]", "door", "1", "2")
+    assert (row["controller"], row["task"], row["runs"], row["episodes"]) == ("rmp_vices_metric_grad", "door", "1", "2")
     assert math.isfinite(float(row["reward_mean"])) and float(row["reward_std"]) >= 0
-    assert "| RMP-VICES + metric (PPO gradient) [collision=None] | door-open |" in (trained / "eval" / "table_i.md").read_text()
+    assert "| RMP-VICES + metric (PPO gradient) | door-open |" in (trained / "eval" / "table_i.md").read_text()
 
 
 def test_resume_is_exact(tmp_path):

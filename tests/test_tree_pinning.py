@@ -106,22 +106,22 @@ def test_a_checkpoint_evaluates_with_its_own_tree_after_the_defaults_change(runs
 
 
 def test_an_option_the_defaults_gain_later_does_not_reach_an_older_pinned_run(runs, monkeypatch):
-    """A run pinned before ``DEFAULT_TREE_OPTIONS`` had ``sphere_collision`` was built with the plane dampers' options on
-    the spheres too (``build_rmp_vices_tree``); the transform merges its options over today's defaults, so the missing
-    key must be filled with the build default, not today's value."""
+    """A run pinned before ``DEFAULT_TREE_OPTIONS`` had ``sphere_collision`` was built with the paper's sphere damper;
+    the transform merges its options over today's defaults, so the missing key must be filled with the build default."""
     state = load_checkpoint(runs["rmp"])
-    pinned = state["cfg"]["controller"]["kwargs"]["tree_options"]
     older = copy.deepcopy(state)
     older["cfg"]["controller"]["kwargs"]["tree_options"].pop("sphere_collision")
     monkeypatch.setattr(transforms, "DEFAULT_TREE_OPTIONS", {**transforms.DEFAULT_TREE_OPTIONS, "sphere_collision": {"repulsion": 9.0}})
-    plane = float(pinned["collision"]["repulsion"])  # both checkpoints pin ``collision``
-    for checkpoint, repulsion in ((older, plane), (state, float(pinned["sphere_collision"]["repulsion"]))):
+    for checkpoint, repulsion in (
+        (older, 0.0),
+        (state, float(state["cfg"]["controller"]["kwargs"]["tree_options"]["sphere_collision"]["repulsion"])),
+    ):
         cfg, _ = load_policy(checkpoint)
         env = _eval_env(cfg, checkpoint, 1, 2)
         try:
             (rmp,) = [t for t in env.transform if isinstance(t, transforms.RMPVICESTransform)]
             dampers = {n.split(".")[-1]: m for n, m in rmp.tree.named_modules() if isinstance(m, CollisionDamper)}
-            assert dampers["sphere_damper"].repulsion == repulsion and dampers["plane_damper"].repulsion == plane
+            assert dampers["sphere_damper"].repulsion == repulsion and dampers["plane_damper"].repulsion == 0.0
         finally:
             env.close()
 
@@ -169,7 +169,7 @@ def test_the_evaluation_cache_is_keyed_by_the_tree(runs, monkeypatch):
 
 def test_tree_variant_labels_and_table_rows_keep_trees_apart(tmp_path):
     assert tree_variant(None) == "" and tree_variant(resolved_tree_options(None)) == ""
-    assert tree_variant(complete_tree_options(LEGACY_TREE_OPTIONS)) == "collision=None, joint_limit.nu_b=0, sphere_collision=None"
+    assert tree_variant(complete_tree_options(LEGACY_TREE_OPTIONS)) == "joint_limit.nu_b=0, sphere_collision=None"
     assert tree_variant({**resolved_tree_options(None), "joint_damping": False}) == "joint_damping=False"
     # an option present on one side only is one entry, not one per sub-key
     assert tree_variant({k: v for k, v in resolved_tree_options(None).items() if k != "damping"}) == "damping=-"
