@@ -14,14 +14,13 @@
 #                                                                # the paper's budget, as shipped: door (RMP-VICES seeds 0-2,
 #                                                                #   VICES seeds 0-1) and traj x both x seeds 0-2;
 #                                                                #   ~20-30 min a run, 2 at a time
-#   CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_planes TASKS=door DOOR_SEEDS="0 1 2" TRAJ_SEEDS="0 1" ./scripts/train_results.sh
-#   CONTROLLERS=rmp_vices BATCHES=160 OUTPUT=results/b160_planes TASKS=block TRAJ_SEEDS="" ./scripts/train_results.sh
-#                                                                # sixth session, today's tree (plane dampers within 5 cm)
+#   EXTRA='+controller.kwargs.tree_options.collision={cutoff:0.05,rest_speed:0.005,repulsion:1.0,length:0.01}' \
+#     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_planes TASKS=door DOOR_SEEDS="0 1" TRAJ_SEEDS=0 ./scripts/train_results.sh
+#   (the same EXTRA) CONTROLLERS=rmp_vices BATCHES=160 OUTPUT=results/b160_planes TASKS=block TRAJ_SEEDS="" ./scripts/train_results.sh
+#                                                                # sixth session: plane dampers within 5 cm with a rest metric
 #   EXTRA='+controller.kwargs.tree_options.collision={cutoff:0.05}' CONTROLLERS=rmp_vices BATCHES=367 \
 #     OUTPUT=results/b367_plane_cutoff TASKS=door DOOR_SEEDS="0 1" TRAJ_SEEDS="" ./scripts/train_results.sh
 #                                                                # the cutoff-only door runs
-# The results/b367 and results/b160_default RMP-VICES runs used the fifth session's tree: add
-# EXTRA='+controller.kwargs.tree_options.collision=null' to their commands to train that tree today.
 #
 # RMP-VICES runs train with rmp_torch.transforms.DEFAULT_TREE_OPTIONS *of the day* and record it in their config;
 # the shipped results/b160 RMP-VICES runs used the joint-limit barrier at nu_b 2000 and the paper's sphere
