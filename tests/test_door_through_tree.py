@@ -18,9 +18,13 @@ door reward and the block's start.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDictBase
+from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import step_mdp
 
 from envs import block as B
@@ -76,7 +80,9 @@ def scripted_action(ee: np.ndarray, rot: np.ndarray, target: np.ndarray, target_
     return np.concatenate([np.clip((target - ee) / POSITION_SCALE, -1, 1), np.clip(rot_error / ROTATION_SCALE, -1, 1), np.ones(6)])
 
 
-def run_plan(env, td, waypoints, progress) -> tuple[float, bool, int, int]:
+def run_plan(
+    env: TransformedEnv, td: TensorDictBase, waypoints: list[tuple[np.ndarray, float]], progress: Callable[[], float]
+) -> tuple[float, bool, int, int]:
     """Issue the plan's actions (one env); ``(largest progress(), episode ended, collisions, joint-limit events)``."""
     target_rot = td.get(("robot", "ee_rotation"))[0].double().numpy()
     targets = scripted_targets(td.get(("robot", "ee_position"))[0].double().numpy(), waypoints)
@@ -97,7 +103,7 @@ def run_plan(env, td, waypoints, progress) -> tuple[float, bool, int, int]:
     return largest, ended, int(nxt.get(("safety", "collision_count"))[0, 0]), int(nxt.get(("safety", "joint_limit_count"))[0, 0])
 
 
-def make(env_class, controller: str, **controller_kwargs):
+def make(env_class: type[DoorEnv] | type[BlockEnv], controller: str, **controller_kwargs) -> tuple[DoorEnv | BlockEnv, TransformedEnv]:
     base = env_class(1, seed=0, reset_noise=0.0, substeps=5, ticks_per_agent_step=5, max_ticks=400 * 5)
     return base, controlled_env(base, controller, ticks=5, **controller_kwargs)
 
