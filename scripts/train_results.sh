@@ -15,7 +15,7 @@
 #                                                                #   VICES seeds 0-1) and traj x both x seeds 0-2;
 #                                                                #   ~20-30 min a run, 2 at a time
 #   EXTRA='+controller.kwargs.tree_options.collision={cutoff:0.05,rest_speed:0.005,repulsion:1.0,length:0.01}' \
-#     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_planes TASKS=door DOOR_SEEDS="0 1" TRAJ_SEEDS=0 ./scripts/train_results.sh
+#     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_planes DOOR_SEEDS="0 1" TRAJ_SEEDS=0 ./scripts/train_results.sh
 #   (the same EXTRA) CONTROLLERS=rmp_vices BATCHES=160 OUTPUT=results/b160_planes TASKS=block TRAJ_SEEDS="" ./scripts/train_results.sh
 #                                                                # sixth session: plane dampers within 5 cm with a rest metric
 #   EXTRA='+controller.kwargs.tree_options.collision={cutoff:0.05}' CONTROLLERS=rmp_vices BATCHES=367 \
