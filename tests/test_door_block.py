@@ -9,6 +9,7 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 import pytest
+from scripted_plans import block_push_line, hook_on_arc, smooth_step_targets
 
 from envs import block as B
 from envs import door as D
@@ -396,13 +397,10 @@ def follow(
     mujoco.mj_forward(model, data)
     rot = data.site_xmat[site].reshape(3, 3).copy()
     start = data.site_xpos[site].copy()
-    for a, b, duration in zip([start, *waypoints[:-1]], waypoints, durations):
-        n = int(round(duration / model.opt.timestep))
-        for i in range(n):
-            s = (i + 1) / n
-            data.ctrl[:DOF] = scripted_torque(model, data, a + (b - a) * (3 * s * s - 2 * s**3), rot)
-            mujoco.mj_step(model, data)
-            monitor(data)
+    for target in smooth_step_targets(start, waypoints, durations, model.opt.timestep):
+        data.ctrl[:DOF] = scripted_torque(model, data, target, rot)
+        mujoco.mj_step(model, data)
+        monitor(data)
     for _ in range(int(round(hold / model.opt.timestep))):
         data.ctrl[:DOF] = scripted_torque(model, data, waypoints[-1], rot)
         mujoco.mj_step(model, data)
@@ -413,17 +411,7 @@ def test_scripted_controller_opens_the_door(door_model: mujoco.MjModel) -> None:
     model = door_model
     data = home_data(model)
     monitor = Monitor(model, D.DOOR_TASK_GEOMS)
-    hinge = np.asarray(D.HINGE_XY)
-    # hook point in the door frame (x out of the panel's back, y along it): between panel and grip,
-    # 7.2 cm on the hinge side of the stem; the hand's side at grip height
-    hook = np.array([-0.08, D.HANDLE_OFFSET - 0.072])
-    ee_z = D.HANDLE_Z - 0.07
-
-    def on_arc(theta: float, pull: float = 0.04) -> np.ndarray:
-        c, s = np.cos(theta), np.sin(theta)
-        v = hook - [pull, 0.0]  # aim 4 cm past the grip so the hand presses on it
-        return np.array([hinge[0] + c * v[0] - s * v[1], hinge[1] + s * v[0] + c * v[1], ee_z])
-
+    on_arc = hook_on_arc  # the hook (tests/scripted_plans.py), swung with the door
     above = on_arc(0.0, 0.0) + [0, 0, 0.22]
     reach = [D.BASE_POS + [0.40, -0.02, 0.30], above, on_arc(0.0, 0.0)]
     follow(model, data, reach, [0.8, 0.8, 0.8], monitor)
@@ -452,12 +440,7 @@ def test_scripted_controller_pushes_the_block(seed: int, block_model: mujoco.MjM
     B.set_block_task(model, data, start, goal)
     mujoco.mj_forward(model, data)
     monitor = Monitor(model, B.BLOCK_TASK_GEOMS)
-    u = (goal - start) / np.linalg.norm(goal - start)
-    ee_z = B.BLOCK_Z + 0.005  # the hand's rounded tip 2 cm above the table, its side at the block's upper half
-    stance = start - u * (B.BLOCK_HALF + 0.045 + 0.02)
-    stance[2] = ee_z
-    end = goal - u * (B.BLOCK_HALF + 0.045 - 0.01)
-    end[2] = ee_z
+    stance, end = block_push_line(start, goal)
     d0 = np.linalg.norm(goal - start)
     r0 = B.block_reward(np.linalg.norm(start - data.site("ee_site").xpos), d0)
     follow(model, data, [D.BASE_POS + [0.40, -0.02, 0.15], stance + [0, 0, 0.12], stance, end], [0.8, 1.0, 1.0, 3.0], monitor, hold=0.5)

@@ -23,72 +23,49 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 import torch
+from scripted_plans import block_push_line, hook_on_arc, smooth_step_targets
 from tensordict import TensorDictBase
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import step_mdp
 
-from envs import block as B
 from envs import door as D
 from envs.block_env import BlockEnv
 from envs.door_env import DoorEnv
 from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE
+from rmp_torch.leaves import orientation_error
 from rmp_torch.transforms import controlled_env
 
 AGENT_DT = 0.05  # s: 5 control ticks of 10 ms (configs/train.yaml)
-HOOK = np.array([-0.08, D.HANDLE_OFFSET - 0.072])  # door frame (x out of the panel, y along it), as test_door_block
-HOOK_Z = D.HANDLE_Z - 0.07
 
 
-def on_arc(theta: float, pull: float = 0.04) -> np.ndarray:
-    """World point of the hook, swung with the door to ``theta`` rad and ``pull`` m past it towards the robot."""
-    c, s = np.cos(theta), np.sin(theta)
-    v = HOOK - [pull, 0.0]
-    hinge = np.asarray(D.HINGE_XY)
-    return np.array([hinge[0] + c * v[0] - s * v[1], hinge[1] + s * v[0] + c * v[1], HOOK_Z])
+def door_waypoints() -> tuple[list[np.ndarray], list[float]]:
+    """EE targets (m) and durations (s): reach over the hook, drop in, pull along the arc to 1.4 rad, hold."""
+    pull = [hook_on_arc(a) for a in np.linspace(0.15, 1.4, 12)]
+    targets = [D.BASE_POS + [0.40, -0.02, 0.30], hook_on_arc(0.0, 0.0) + [0, 0, 0.22], hook_on_arc(0.0, 0.0), *pull, pull[-1]]
+    return targets, [0.8, 0.8, 0.8, *[0.5] * 12, 3.0]
 
 
-def door_waypoints() -> list[tuple[np.ndarray, float]]:
-    """``(EE target m, seconds)``: reach over the hook, drop in, pull along the arc to 1.4 rad, hold."""
-    waypoints = [(D.BASE_POS + [0.40, -0.02, 0.30], 0.8), (on_arc(0.0, 0.0) + [0, 0, 0.22], 0.8), (on_arc(0.0, 0.0), 0.8)]
-    return waypoints + [(on_arc(a), 0.5) for a in np.linspace(0.15, 1.4, 12)] + [(on_arc(1.4), 3.0)]
-
-
-def block_waypoints(start: np.ndarray, goal: np.ndarray) -> list[tuple[np.ndarray, float]]:
-    """``(EE target m, seconds)``: over the stance behind the block, down, push to the goal, hold (test_door_block's plan)."""
-    u = (goal - start) / np.linalg.norm(goal - start)
-    stance = start - u * (B.BLOCK_HALF + 0.045 + 0.02)
-    end = goal - u * (B.BLOCK_HALF + 0.045 - 0.01)
-    stance[2] = end[2] = B.BLOCK_Z + 0.005  # the hand's rounded tip 2 cm above the table
-    return [(D.BASE_POS + [0.40, -0.02, 0.15], 0.8), (stance + [0, 0, 0.12], 1.0), (stance, 1.0), (end, 3.0), (end, 0.5)]
-
-
-def scripted_targets(start: np.ndarray, waypoints: list[tuple[np.ndarray, float]]) -> list[np.ndarray]:
-    """One end-effector target per agent step along straight, smooth-step timed segments from ``start``."""
-    targets = []
-    for goal, seconds in waypoints:
-        n = int(round(seconds / AGENT_DT))
-        for i in range(n):
-            s = (i + 1) / n
-            targets.append(start + (goal - start) * (3 * s * s - 2 * s**3))  # smooth-step timing
-        start = goal
-    return targets
+def block_waypoints(start: np.ndarray, goal: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
+    """EE targets (m) and durations (s): over the stance behind the block, down, push to the goal, hold."""
+    stance, end = block_push_line(start, goal)
+    return [D.BASE_POS + [0.40, -0.02, 0.15], stance + [0, 0, 0.12], stance, end, end], [0.8, 1.0, 1.0, 3.0, 0.5]
 
 
 def scripted_action(ee: np.ndarray, rot: np.ndarray, target: np.ndarray, target_rot: np.ndarray) -> np.ndarray:
     """The 12-D VICES action towards ``target`` (keeping ``target_rot``) at the highest stiffness."""
-    rot_error = 0.5 * np.cross(rot.T, target_rot.T).sum(axis=0)  # VICES orientation error, world frame
+    rot_error = orientation_error(torch.as_tensor(rot), torch.as_tensor(target_rot)).numpy()  # VICES / paper eq. 4
     return np.concatenate([np.clip((target - ee) / POSITION_SCALE, -1, 1), np.clip(rot_error / ROTATION_SCALE, -1, 1), np.ones(6)])
 
 
 def run_plan(
-    env: TransformedEnv, td: TensorDictBase, waypoints: list[tuple[np.ndarray, float]], progress: Callable[[], float]
+    env: TransformedEnv, td: TensorDictBase, plan: tuple[list[np.ndarray], list[float]], progress: Callable[[], float]
 ) -> tuple[float, bool, int, int]:
     """Issue the plan's actions (one env); ``(largest progress(), episode ended, collisions, joint-limit events)``."""
     target_rot = td.get(("robot", "ee_rotation"))[0].double().numpy()
-    targets = scripted_targets(td.get(("robot", "ee_position"))[0].double().numpy(), waypoints)
+    start = td.get(("robot", "ee_position"))[0].double().numpy()
     largest, ended, nxt = -np.inf, False, td
     with torch.no_grad():
-        for target in targets:
+        for target in smooth_step_targets(start, *plan, AGENT_DT):
             ee = td.get(("robot", "ee_position"))[0].double().numpy()
             rot = td.get(("robot", "ee_rotation"))[0].double().numpy()
             action = scripted_action(ee, rot, target, target_rot)
