@@ -13,7 +13,8 @@ Observation keys (float32 by default, all world frame, metres / radians / N·m):
   not bias), ``ee_position [N, 3]``, ``ee_rotation [N, 3, 3]``, ``base_position [N, 3]``,
   ``base_rotation [N, 3, 3]``;
 * ``("obstacles", …)`` — ``sphere_centers [N, S, 3]``, ``sphere_radii [N, S]``, ``sphere_mask [N, S]``,
-  ``plane_points [N, P, 3]``, ``plane_normals [N, P, 3]``, ``plane_mask [N, P]`` (masks are 0/1 floats);
+  ``plane_points [N, P, 3]``, ``plane_normals [N, P, 3]``, ``plane_mask [N, P]``, ``plane_hand_contact [N, P]``
+  (1 where the hand may touch the plane without a collision, e.g. the door panel; masks are 0/1 floats);
   the leaf names are exactly the context keys of :func:`rmp_torch.build_rmp_vices_tree`;
 * ``("safety", …)`` — ``collision``, ``joint_limit``, ``diverged`` (bool ``[N, 1]``, this tick),
   ``collision_force [N, 1]`` (largest contact normal force of a counted contact this tick, N),
@@ -385,6 +386,7 @@ class JacoBatchedEnv(EnvBase):
                 (("obstacles", "plane_points"), (p, 3)),
                 (("obstacles", "plane_normals"), (p, 3)),
                 (("obstacles", "plane_mask"), (p,)),
+                (("obstacles", "plane_hand_contact"), (p,)),
                 (("safety", "collision_force"), (1,)),
                 (("safety", "max_collision_force"), (1,)),
                 ("reward", (1,)),
@@ -429,6 +431,7 @@ class JacoBatchedEnv(EnvBase):
         self.plane_points = np.zeros((n, p, 3))
         self.plane_normals = np.tile([0.0, 0.0, 1.0], (n, p, 1))
         self.plane_mask = np.zeros((n, p))
+        self.plane_hand_contact = np.zeros((n, p))  # set by a task whose hand may touch a plane (the door)
 
         # episode bookkeeping
         self.ticks = np.zeros(n, dtype=np.int64)
@@ -490,6 +493,7 @@ class JacoBatchedEnv(EnvBase):
             plane_points=box(p, 3),
             plane_normals=box(p, 3),
             plane_mask=mask(p),
+            plane_hand_contact=mask(p),
             shape=shape,
             device=device,
         )
@@ -753,6 +757,7 @@ class JacoBatchedEnv(EnvBase):
         o[("obstacles", "plane_points")][env_ids] = self.plane_points[env_ids]
         o[("obstacles", "plane_normals")][env_ids] = self.plane_normals[env_ids]
         o[("obstacles", "plane_mask")][env_ids] = self.plane_mask[env_ids]
+        o[("obstacles", "plane_hand_contact")][env_ids] = self.plane_hand_contact[env_ids]
 
     def _make_tensordict(self, with_reward: bool) -> TensorDictBase:
         """One tensor per dtype from the numpy buffers (fresh storage each call), split into keyed views."""

@@ -88,6 +88,7 @@ class DoorEnv(JacoBatchedEnv):
         self.plane_points[:] = points
         self.plane_normals[:] = normals
         self.plane_mask[:] = 1.0
+        self.plane_hand_contact[:, 1] = 1.0  # the hand may touch the panel (its door contacts are allowed pairs)
 
     # ---- randomisation --------------------------------------------------------------------------
     def _reset_task(self, env_ids: np.ndarray) -> None:

@@ -251,19 +251,36 @@ class DistanceToPlanes(TaskMap):
 
     ``x = nᵀ(p − c) − r_cp`` with the unit normal ``n`` pointing into free space (normalised
     here), ``J = nᵀ J_p``, ``J̇q̇ = nᵀ J̇_p q̇`` (factored over the control points).  Context: ``points [B, L, 3]``,
-    ``normals [B, L, 3]``, ``mask [B, L]``.
+    ``normals [B, L, 3]``, ``mask [B, L]``, ``contact [B, L]`` (all but the points and normals optional).
+
+    ``contact_points [P]`` (bool) marks the control points that may touch a plane whose ``contact`` entry is
+    non-zero (the hand on a door panel it must grip): those point × plane pairs are masked off, so the
+    planes guard the rest of the arm only.  Without ``contact_points`` or the ``contact`` key every pair counts.
     """
 
-    def __init__(self, points_key: str = "plane_points", normals_key: str = "plane_normals", mask_key: str = "plane_mask") -> None:
+    def __init__(
+        self,
+        points_key: str = "plane_points",
+        normals_key: str = "plane_normals",
+        mask_key: str = "plane_mask",
+        contact_key: str = "plane_hand_contact",
+        contact_points: Tensor | None = None,
+    ) -> None:
         super().__init__()
-        self.points_key, self.normals_key, self.mask_key = points_key, normals_key, mask_key
+        self.points_key, self.normals_key, self.mask_key, self.contact_key = points_key, normals_key, mask_key, contact_key
+        if contact_points is not None:
+            contact_points = torch.as_tensor(contact_points, dtype=torch.bool).reshape(-1)
+        self.register_buffer("contact_points", contact_points, persistent=False)
 
     def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
         count = f"number of planes ({self.points_key})"
-        return {self.points_key: (count, 3), self.normals_key: (count, 3), self.mask_key: (count,)}
+        spec = {self.points_key: (count, 3), self.normals_key: (count, 3), self.mask_key: (count,)}
+        if self.contact_points is not None:
+            spec[self.contact_key] = (count,)
+        return spec
 
     def optional_context(self) -> set[str]:
-        return {self.mask_key}
+        return {self.mask_key, self.contact_key}
 
     def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
         points = context[self.points_key]
@@ -276,6 +293,15 @@ class DistanceToPlanes(TaskMap):
         x = parent.x @ n_t - dot(points, normals)[:, None, :] - radius[None, :, None]
         xd = parent.xd @ n_t
         mask = _bank_mask(context.get(self.mask_key), parent.mask, b, p_count, l_count, x.device)
+        contact = context.get(self.contact_key) if self.contact_points is not None else None
+        if contact is not None:
+            if self.contact_points.shape[0] != p_count:
+                raise ValueError(
+                    f"DistanceToPlanes: contact_points has {self.contact_points.shape[0]} entries for {p_count} control points"
+                )
+            touching = self.contact_points[None, :, None] & (contact[:, None, :] != 0)  # [B, P, L]
+            kept = ~touching.reshape(b, p_count * l_count)
+            mask = kept if mask is None else mask & kept
         return TaskState(
             x=x.reshape(b, -1, 1),
             xd=xd.reshape(b, -1, 1),

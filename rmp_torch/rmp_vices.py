@@ -14,11 +14,13 @@ Context keys: ``goal_position [B,3]``, ``goal_rotation [B,3,3]``, ``stiffness_po
 ``sphere_mask [B,S]``, ``plane_points [B,L,3]``, ``plane_normals [B,L,3]``, ``plane_mask [B,L]``,
 optional ``base_position [B,3]``, ``base_rotation [B,3,3]``; with ``learned_metric=True`` also the
 optional ``metric_position [B,3,3]``, ``metric_rotation [B,3,3]`` (attractor metrics) and
-``collision_metric_scale [B]`` (:mod:`rmp_torch.metric`).
+``collision_metric_scale [B]`` (:mod:`rmp_torch.metric`); with ``hand_geoms`` the optional
+``plane_hand_contact [B,L]``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -41,6 +43,7 @@ def build_rmp_vices_tree(
     joint_limit: dict[str, Any] | None = None,
     damping: dict[str, Any] | None = None,
     learned_metric: bool = False,
+    hand_geoms: Sequence[str] = (),
     **tree_kwargs: Any,
 ) -> RMPTree:
     """Build the RMP-VICES tree for ``robot``.
@@ -54,6 +57,13 @@ def build_rmp_vices_tree(
     attractors read their metrics from the optional context keys ``metric_position`` /
     ``metric_rotation`` and the collision dampers a scale from ``collision_metric_scale``
     (MATH.md §7); absent keys leave the paper's metrics.
+
+    ``hand_geoms`` names robot geoms (e.g. ``["hand_geom"]``) whose control points the plane dampers do not
+    guard from the planes the env flags in the optional context key ``plane_hand_contact [B, L]`` (the door
+    panel, whose hand contacts the door env does not count as collisions).  The paper's tree models the
+    door as a half-space that brakes every control point, the hand too, so the hand cannot take the grip;
+    with ``hand_geoms`` the door plane guards the rest of the arm only (RESULTS.md, "The hand at the door").
+    Default ``()``: every control point is guarded from every plane (the paper).
     """
     metric_keys = (METRIC_POSITION_KEY, METRIC_ROTATION_KEY, COLLISION_SCALE_KEY) if learned_metric else (None, None, None)
     collision = {"scale_key": metric_keys[2], **(collision or {})}
@@ -73,7 +83,10 @@ def build_rmp_vices_tree(
             sphere = CollisionDamper(**{**collision, **(sphere_collision or {})})
             points.add_map("sphere_distances", DistanceToSpheres()).add_leaf("sphere_damper", sphere)
         if planes:
-            points.add_map("plane_distances", DistanceToPlanes()).add_leaf("plane_damper", CollisionDamper(**collision))
+            contact_points = _hand_points(cp.geom_names, hand_geoms) if hand_geoms else None
+            points.add_map("plane_distances", DistanceToPlanes(contact_points=contact_points)).add_leaf(
+                "plane_damper", CollisionDamper(**collision)
+            )
     if joint_limits or joint_damping:
         joints = tree.add_map("joints", JointSpace())
         if joint_limits:
@@ -89,3 +102,13 @@ def build_rmp_vices_tree(
         if joint_damping:
             joints.add_leaf("joint_damping", JointDamping(**(damping or {})))
     return tree
+
+
+def _hand_points(geom_names: Sequence[str], hand_geoms: Sequence[str]) -> torch.Tensor:
+    """``[P]`` bool: the control points covering one of ``hand_geoms`` (each name must cover some point)."""
+    if isinstance(hand_geoms, str):
+        hand_geoms = [hand_geoms]
+    unknown = sorted(set(hand_geoms) - set(geom_names))
+    if unknown:
+        raise ValueError(f"hand_geoms: no control point covers {unknown}; geoms with control points: {sorted(set(geom_names))}")
+    return torch.tensor([name in set(hand_geoms) for name in geom_names], dtype=torch.bool)

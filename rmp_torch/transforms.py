@@ -103,6 +103,9 @@ VICES_ACTION_SIZE = 12
 _ROBOT_KEYS = ("q", "qd", "mass_matrix", "bias", "ee_position", "ee_rotation", "base_position", "base_rotation")
 #: The ("obstacles", …) entries of the envs, named as build_rmp_vices_tree's context keys.
 OBSTACLE_KEYS = ("sphere_centers", "sphere_radii", "sphere_mask", "plane_points", "plane_normals", "plane_mask")
+#: ("obstacles", …) entries passed on when present (a user env may not publish them): the planes the hand
+#: may touch (``build_rmp_vices_tree(hand_geoms=…)``).
+OPTIONAL_OBSTACLE_KEYS = ("plane_hand_contact",)
 
 
 def _get(tensordict: TensorDictBase, key: tuple[str, ...] | str, user: str) -> Tensor:
@@ -189,6 +192,7 @@ class ControllerTransform(Transform):
         if self.needs_obstacles():
             obstacles = _get(tensordict, self.obstacles_key, name)
             state.update({k: _get(obstacles, k, f"{name} ('{self.obstacles_key}' entry)") for k in OBSTACLE_KEYS})
+            state.update({k: v for k in OPTIONAL_OBSTACLE_KEYS if (v := obstacles.get(k, None)) is not None})
         dtype = self.compute_dtype or state["q"].dtype
         return {k: v.to(dtype) for k, v in state.items()}
 
@@ -412,8 +416,9 @@ class RMPVICESTransform(ControllerTransform):
 
     def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
         context = {**command}
-        for key in OBSTACLE_KEYS:
-            context[key] = state[key]
+        for key in OBSTACLE_KEYS + OPTIONAL_OBSTACLE_KEYS:
+            if key in state:
+                context[key] = state[key]
         context["base_position"], context["base_rotation"] = state["base_position"], state["base_rotation"]
         qdd = self.tree(state["q"], state["qd"], context).qdd
         return inverse_dynamics_torque(state["mass_matrix"], qdd, state["bias"])

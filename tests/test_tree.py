@@ -19,9 +19,11 @@ from torch.autograd.functional import jacobian
 from rmp_torch import (
     CollisionDamper,
     DifferentiableMap,
+    DistanceToPlanes,
     JointSpace,
     Leaf,
     LeafOutput,
+    LinkPoints,
     RMPTree,
     SelectCoordinates,
     build_rmp_vices_tree,
@@ -538,6 +540,50 @@ def test_masked_obstacles_change_nothing(robot, ref) -> None:
     ref_res = bare(q, qd, bare_ctx)
     for field in ("qdd", "force", "metric"):
         torch.testing.assert_close(getattr(res, field), getattr(ref_res, field), rtol=1e-12, atol=1e-12)
+
+
+def test_hand_contact_planes_equal_a_tree_without_the_hand_on_them(robot, ref) -> None:
+    """``hand_geoms``: the hand's points ignore the planes flagged in ``plane_hand_contact``, nothing else changes.
+
+    Oracle: a second tree built by hand from the public maps, with the arm's and the hand's control points in
+    two separate point maps, and the hand's plane mask zeroed on the flagged planes.
+    """
+    b, planes = 3, 3
+    q, qd = _jaco_state(b, 41, robot)
+    ctx = _jaco_context(b, 2, planes, 42, ref, q)
+    contact = torch.tensor([[0, 1, 0], [1, 1, 0], [0, 0, 0]], dtype=DT)
+    tree = build_rmp_vices_tree(robot, hand_geoms=["hand_geom"])
+    res = tree(q, qd, {**ctx, "plane_hand_contact": contact}, keep=True)
+
+    cp = robot.control_points
+    is_hand = np.array([name == "hand_geom" for name in cp.geom_names])
+    assert 0 < is_hand.sum() < len(is_hand)
+    oracle = build_rmp_vices_tree(robot, planes=False)
+    fk = oracle.node("fk")
+    for name, rows, mask_key in (("arm", ~is_hand, "plane_mask"), ("hand", is_hand, "hand_plane_mask")):
+        points = fk.add_map(
+            f"{name}_points", LinkPoints(cp.link_index[rows], torch.as_tensor(cp.local_centers[rows]), torch.as_tensor(cp.radii[rows]))
+        )
+        points.add_map(f"{name}_planes", DistanceToPlanes(mask_key=mask_key)).add_leaf(f"{name}_damper", CollisionDamper())
+    expected = oracle(q, qd, {**ctx, "hand_plane_mask": ctx["plane_mask"] * (1 - contact)})
+    for field in ("qdd", "force", "metric"):
+        torch.testing.assert_close(getattr(res, field), getattr(expected, field), rtol=1e-10, atol=1e-10)
+
+    # the flag does act (batch rows 0, 1), and without it (or without hand_geoms) the tree is the paper's
+    paper = build_rmp_vices_tree(robot)(q, qd, ctx)
+    assert (res.qdd[:2] - paper.qdd[:2]).abs().max() > 1e-6
+    torch.testing.assert_close(res.qdd[2], paper.qdd[2], rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(tree(q, qd, ctx).qdd, paper.qdd, rtol=1e-12, atol=1e-12)
+    unflagged = build_rmp_vices_tree(robot)(q, qd, {**ctx, "plane_hand_contact": contact})
+    torch.testing.assert_close(unflagged.qdd, paper.qdd, rtol=1e-12, atol=1e-12)
+
+
+def test_hand_geoms_must_cover_control_points(robot) -> None:
+    with pytest.raises(ValueError, match="hand_geoms.*'gripper'"):
+        build_rmp_vices_tree(robot, hand_geoms=["hand_geom", "gripper"])
+    tree = build_rmp_vices_tree(robot, hand_geoms="hand_geom")  # one name as a string
+    flags = tree.node("plane_distances").task_map.contact_points
+    assert flags.tolist() == [name == "hand_geom" for name in robot.control_points.geom_names]
 
 
 # ---------------------------------------------------------------------------------------------
