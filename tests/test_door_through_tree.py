@@ -105,7 +105,8 @@ def push_the_block(controller: str, **controller_kwargs) -> tuple[float, int, in
     return gained, *counts
 
 
-#: (controller, transform options): VICES, RMP-VICES with the default tree, and with the plane dampers cut off at 5 cm
+#: (controller, transform options): VICES, RMP-VICES with the default tree, with the plane dampers cut off at 5 cm,
+#: and with the hand free of the door plane
 CASES = [
     pytest.param("vices", {}, id="vices"),
     pytest.param(
@@ -115,6 +116,9 @@ CASES = [
         marks=pytest.mark.xfail(strict=True, reason="the paper's plane dampers brake the arm near the door and table"),
     ),
     pytest.param("rmp_vices", {"tree_options": {"collision": {"cutoff": 0.05}}}, id="rmp_vices-plane-cutoff"),
+    # the hand free of the door plane (the env allows its door contacts) and the planes within 10 cm: 1.14 rad
+    # (the 10 cm cutoff alone: 0.71 rad; the hand alone under the paper's planes: 0.06 rad, RESULTS.md)
+    pytest.param("rmp_vices", {"tree_options": {"collision": {"cutoff": 0.1}, "hand_geoms": ["hand_geom"]}}, id="rmp_vices-hand-free"),
 ]
 
 

@@ -75,6 +75,8 @@ def test_check_env_specs(cls, n: int) -> None:
     assert td["observation"].shape == (n, D.DOOR_OBS_DIM if cls is DoorEnv else B.BLOCK_OBS_DIM)
     assert td["obstacles", "sphere_centers"].shape == (n, 2, 3)
     assert td["obstacles", "plane_points"].shape == (n, p, 3) and td["obstacles", "plane_mask"].tolist() == [[1.0] * p] * n
+    # the hand may touch the door panel (row 1; its contacts are allowed pairs), never the table
+    assert td["obstacles", "plane_hand_contact"].tolist() == [[0.0, 1.0] if cls is DoorEnv else [0.0]] * n
     torch.testing.assert_close(td["robot", "base_position"], torch.tensor(D.BASE_POS, dtype=torch.float32).expand(n, 3))
 
 

@@ -19,6 +19,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
+from envs.door_env import DoorEnv
 from envs.traj_follow import TrajFollowEnv
 from rmp_torch.controllers import NULL_STIFFNESS
 from rmp_torch.leaves import orientation_error
@@ -125,6 +126,33 @@ def test_rmp_inverse_matches_the_tree_called_directly() -> None:
     torch.testing.assert_close(out.get("action"), torque.clamp(-limits, limits))
     fraction = (torque.abs() > limits).double().mean(-1, keepdim=True)
     torch.testing.assert_close(out.get(CLIPPED_KEY), fraction)
+
+
+def test_rmp_inverse_reads_the_hand_contact_planes_when_the_env_has_them() -> None:
+    """``hand_geoms``: the transform passes ``("obstacles", "plane_hand_contact")`` to the tree; without it, the paper's tree."""
+    env = DoorEnv(2, seed=5, dtype=torch.float64)
+    state = env.current_state()
+    # moving: the plane dampers (paper eq. 6) act only on a velocity towards the plane
+    state["robot", "qd"] = torch.tensor(np.random.default_rng(5).normal(0.0, 0.5, (2, 7)))
+    action = torch.tensor(np.random.default_rng(4).uniform(-0.5, 0.5, (2, 12)))
+    hand = RMPVICESTransform(env.robot, tree_options={"hand_geoms": ["hand_geom"]})
+    paper = RMPVICESTransform(env.robot)
+    out = hand.inv(state.clone().set("action", action)).get("action")
+    context = {key[-1]: hand.inv(state.clone().set("action", action)).get(key) for key in GOAL_KEYS}
+    context.update({k: v for k, v in state["obstacles"].items()})
+    context["base_position"], context["base_rotation"] = state["robot", "base_position"], state["robot", "base_rotation"]
+    assert context["plane_hand_contact"].tolist() == [[0.0, 1.0]] * 2
+    qdd = hand.tree(state["robot", "q"], state["robot", "qd"], context).qdd
+    torque = (state["robot", "mass_matrix"] @ qdd[..., None])[..., 0] + state["robot", "bias"]
+    limits = torch.as_tensor(env.robot.torque_limits)
+    torch.testing.assert_close(out, torque.clamp(-limits, limits))
+    assert (out - paper.inv(state.clone().set("action", action)).get("action")).abs().max() > 1e-6  # the flag acts
+    # a user env without the key: the hand is guarded like the arm (the tree's optional context)
+    bare = state.clone()
+    del bare["obstacles", "plane_hand_contact"]
+    torch.testing.assert_close(
+        hand.inv(bare.set("action", action)).get("action"), paper.inv(state.clone().set("action", action)).get("action")
+    )
 
 
 @pytest.mark.parametrize("kind", sorted(KINDS))
