@@ -108,7 +108,8 @@ def _hand_points(geom_names: Sequence[str], hand_geoms: Sequence[str]) -> torch.
     """``[P]`` bool: the control points covering one of ``hand_geoms`` (each name must cover some point)."""
     if isinstance(hand_geoms, str):
         hand_geoms = [hand_geoms]
-    unknown = sorted(set(hand_geoms) - set(geom_names))
+    hand = set(hand_geoms)
+    unknown = sorted(hand - set(geom_names))
     if unknown:
         raise ValueError(f"hand_geoms: no control point covers {unknown}; geoms with control points: {sorted(set(geom_names))}")
-    return torch.tensor([name in set(hand_geoms) for name in geom_names], dtype=torch.bool)
+    return torch.tensor([name in hand for name in geom_names], dtype=torch.bool)

@@ -340,3 +340,28 @@ def test_env_compile_tree_reaches_the_rmp_transform(controller):
         tree = getattr(env.transform[0], "tree", None)
         assert (tree is not None and tree.is_compiled) == (flag and controller != "vices")
         env.close()
+
+
+def test_observation_norm_stays_finite_for_a_constant_component():
+    """The moments at the NaN of a door run whose door stayed shut (the handle's y, observation 14, batch 262 of
+    ``results/b367_hand/door/rmp_vices/seed1``): ``E[x²] − E[x]²`` rounds to −1.5e-8 in float32.
+
+    TorchRL's ``VecNormV2`` turns that into NaN; ``FiniteVecNorm`` gives the ``eps`` scale, and where the moments
+    are consistent (the other component) normalises exactly as ``VecNormV2``.
+    """
+    from torchrl.envs import VecNormV2
+
+    from trainers.environment import FiniteVecNorm
+
+    loc = torch.tensor([0.41997671127319336, 0.0286727324], dtype=torch.float32)
+    second = loc.pow(2) + torch.tensor([-1.4901161193847656e-08, 0.13719211518764496])
+    assert float(second[0] - loc[0].pow(2)) < 0
+    data = TensorDict({"observation": torch.tensor([[0.41999998688697815, 0.062316928058862686]])}, [1])
+    moments = [TensorDict({"observation": value}, []) for value in (loc, second, torch.tensor(1081536))]
+    kwargs = {"in_keys": ["observation"], "decay": 0.99999, "eps": 1e-2}
+    stock = VecNormV2(**kwargs)._norm(data, *moments)["observation"]
+    finite = FiniteVecNorm(**kwargs)._norm(data, *moments)["observation"]
+    assert torch.isnan(stock[0, 0])  # the TorchRL behaviour this guards against (a TorchRL fix would flip it)
+    bias = 1 - math.exp(1081536 * math.log(0.99999))
+    torch.testing.assert_close(finite[0, 0], (data["observation"][0, 0] - loc[0] / bias) / 1e-2)
+    torch.testing.assert_close(finite[0, 1], stock[0, 1])

@@ -4,7 +4,7 @@
 
     TransformedEnv(TaskEnv(N, max_ticks = episode_steps · ticks, ticks_per_agent_step = ticks, seed),
                    Compose(Controller, AgentRateTransform(ticks),           # rmp_torch.transforms.controlled_env
-                           VecNormV2("observation"), ClipTransform(±clip),  # the MuJoCo PPO recipe's obs norm
+                           FiniteVecNorm("observation"), ClipTransform(±clip),  # the MuJoCo PPO recipe's obs norm
                            RewardSum(), StepCounter()))
 
 ``Controller`` is ``controller.kind``'s transform: ``VICESTransform``, ``RMPVICESTransform`` or, for
@@ -26,13 +26,32 @@ import warnings
 
 os.environ.setdefault("RL_WARNINGS", "0")  # torchrl's C++ extension does not load on torch 2.13 (shared/FACTS.md)
 
+import torch  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from tensordict import TensorDictBase  # noqa: E402
 from torchrl.envs import ClipTransform, RewardSum, StepCounter, TransformedEnv, VecNormV2  # noqa: E402
 
 import envs  # noqa: E402
 from rmp_torch.transforms import controlled_env  # noqa: E402
 from trainers.config import INVERSE_DYNAMICS, controller_kind  # noqa: E402
 from trainers.structured import InverseDynamicsTransform  # noqa: E402
+
+
+class FiniteVecNorm(VecNormV2):
+    """``VecNormV2`` whose scale stays finite when an observation component is constant.
+
+    TorchRL 0.15 keeps running float32 moments ``loc = E[x]`` and ``var = E[x²]`` and scales by
+    ``sqrt(var − loc²)``, clamped below at ``eps``.  For a constant component the difference is a rounding error,
+    and when it rounds below zero the square root is NaN (the clamp keeps NaN), so every normalised observation
+    and then every action is NaN.  It happened at batch 262 of a door run whose door never opened: the handle
+    position (observation 13–15) is constant then (``results/b367_hand/door/rmp_vices/seed1``, RESULTS.md).
+    Here the second moment is floored at ``loc²`` first, so such a component gets the ``eps`` scale.
+    Components whose moments are consistent normalise exactly as ``VecNormV2``'s (``tests/test_trainer.py``).
+    """
+
+    def _norm(self, data: TensorDictBase, loc: TensorDictBase, var: TensorDictBase, count: TensorDictBase) -> TensorDictBase:
+        var = var.apply(lambda second, mean: torch.maximum(second, mean.pow(2)), loc)
+        return super()._norm(data, loc, var, count)
 
 
 def make_env(
@@ -71,7 +90,7 @@ def make_env(
     # any size; torchrl calls batched containers "experimental" here, the update is the exact batched one.
     warnings.filterwarnings("ignore", message="Support of VecNormV2 for containers with non-empty batch-size")
     env.append_transform(
-        VecNormV2(in_keys=["observation"], decay=float(cfg.obs_norm.decay), eps=float(cfg.obs_norm.eps), reduce_batch_dims=True)
+        FiniteVecNorm(in_keys=["observation"], decay=float(cfg.obs_norm.decay), eps=float(cfg.obs_norm.eps), reduce_batch_dims=True)
     )
     env.append_transform(ClipTransform(in_keys=["observation"], low=-float(cfg.obs_norm.clip), high=float(cfg.obs_norm.clip)))
     env.append_transform(RewardSum())
