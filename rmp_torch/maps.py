@@ -256,7 +256,13 @@ class DistanceToPlanes(TaskMap):
     ``contact_points [P]`` (bool) marks the control points that may touch a plane whose ``contact`` entry is
     non-zero (the hand on a door panel it must grip): those point × plane pairs are masked off, so the
     planes guard the rest of the arm only.  Without ``contact_points`` or the ``contact`` key every pair counts.
+
+    ``select`` picks the planes of the bank: ``"all"``, ``"ordinary"`` (those whose ``contact`` entry is 0) or
+    ``"contact"`` (the flagged ones; none without the ``contact`` key), so two maps with their own dampers can
+    split the planes between them (the door panel apart from the table).
     """
+
+    SELECTIONS = ("all", "ordinary", "contact")
 
     def __init__(
         self,
@@ -265,8 +271,12 @@ class DistanceToPlanes(TaskMap):
         mask_key: str = "plane_mask",
         contact_key: str = "plane_hand_contact",
         contact_points: Tensor | None = None,
+        select: str = "all",
     ) -> None:
         super().__init__()
+        if select not in self.SELECTIONS:
+            raise ValueError(f"DistanceToPlanes: select must be one of {list(self.SELECTIONS)}, got {select!r}")
+        self.select = select
         self.points_key, self.normals_key, self.mask_key, self.contact_key = points_key, normals_key, mask_key, contact_key
         if contact_points is not None:
             contact_points = torch.as_tensor(contact_points, dtype=torch.bool).reshape(-1)
@@ -275,7 +285,7 @@ class DistanceToPlanes(TaskMap):
     def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
         count = f"number of planes ({self.points_key})"
         spec = {self.points_key: (count, 3), self.normals_key: (count, 3), self.mask_key: (count,)}
-        if self.contact_points is not None:
+        if self.contact_points is not None or self.select != "all":
             spec[self.contact_key] = (count,)
         return spec
 
@@ -293,14 +303,22 @@ class DistanceToPlanes(TaskMap):
         x = parent.x @ n_t - dot(points, normals)[:, None, :] - radius[None, :, None]
         xd = parent.xd @ n_t
         mask = _bank_mask(context.get(self.mask_key), parent.mask, b, p_count, l_count, x.device)
-        contact = context.get(self.contact_key) if self.contact_points is not None else None
-        if contact is not None:
-            if self.contact_points.shape[0] != p_count:
-                raise ValueError(
-                    f"DistanceToPlanes: contact_points has {self.contact_points.shape[0]} entries for {p_count} control points"
-                )
-            touching = self.contact_points[None, :, None] & (contact[:, None, :] != 0)  # [B, P, L]
-            kept = ~touching.reshape(b, p_count * l_count)
+        contact = context.get(self.contact_key)
+        if self.select == "contact" and contact is None:
+            contact = torch.zeros(b, l_count, dtype=x.dtype, device=x.device)  # no plane is flagged
+        if contact is not None and (self.contact_points is not None or self.select != "all"):
+            flagged = (contact != 0)[:, None, :].expand(b, p_count, l_count)  # [B, P, L]
+            kept = torch.ones_like(flagged)
+            if self.select == "ordinary":
+                kept = ~flagged
+            elif self.select == "contact":
+                kept = flagged
+            if self.contact_points is not None:
+                if self.contact_points.shape[0] != p_count:
+                    n_flags = self.contact_points.shape[0]
+                    raise ValueError(f"DistanceToPlanes: contact_points has {n_flags} entries for {p_count} control points")
+                kept = kept & ~(self.contact_points[None, :, None] & flagged)
+            kept = kept.reshape(b, p_count * l_count)
             mask = kept if mask is None else mask & kept
         return TaskState(
             x=x.reshape(b, -1, 1),

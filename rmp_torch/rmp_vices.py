@@ -44,6 +44,7 @@ def build_rmp_vices_tree(
     damping: dict[str, Any] | None = None,
     learned_metric: bool = False,
     hand_geoms: Sequence[str] = (),
+    contact_plane_collision: dict[str, Any] | None = None,
     **tree_kwargs: Any,
 ) -> RMPTree:
     """Build the RMP-VICES tree for ``robot``.
@@ -64,6 +65,9 @@ def build_rmp_vices_tree(
     door as a half-space that brakes every control point, the hand too, so the hand cannot take the grip;
     with ``hand_geoms`` the door plane guards the rest of the arm only (RESULTS.md, "The hand at the door").
     Default ``()``: every control point is guarded from every plane (the paper).
+    ``contact_plane_collision`` (default ``None``: one damper for all planes) gives the flagged planes a damper of
+    their own, ``collision`` updated with these options (e.g. ``{"cutoff": 0.1}``), in the leaf
+    ``contact_plane_damper``; the other planes (the table) keep ``collision``'s ``plane_damper``.
     """
     metric_keys = (METRIC_POSITION_KEY, METRIC_ROTATION_KEY, COLLISION_SCALE_KEY) if learned_metric else (None, None, None)
     collision = {"scale_key": metric_keys[2], **(collision or {})}
@@ -84,9 +88,13 @@ def build_rmp_vices_tree(
             points.add_map("sphere_distances", DistanceToSpheres()).add_leaf("sphere_damper", sphere)
         if planes:
             contact_points = _hand_points(cp.geom_names, hand_geoms) if hand_geoms else None
-            points.add_map("plane_distances", DistanceToPlanes(contact_points=contact_points)).add_leaf(
-                "plane_damper", CollisionDamper(**collision)
-            )
+            split = contact_plane_collision is not None
+            planes_map = DistanceToPlanes(contact_points=contact_points, select="ordinary" if split else "all")
+            points.add_map("plane_distances", planes_map).add_leaf("plane_damper", CollisionDamper(**collision))
+            if split:
+                contact_map = DistanceToPlanes(contact_points=contact_points, select="contact")
+                contact_damper = CollisionDamper(**{**collision, **contact_plane_collision})
+                points.add_map("contact_plane_distances", contact_map).add_leaf("contact_plane_damper", contact_damper)
     if joint_limits or joint_damping:
         joints = tree.add_map("joints", JointSpace())
         if joint_limits:

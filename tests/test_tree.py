@@ -578,6 +578,46 @@ def test_hand_contact_planes_equal_a_tree_without_the_hand_on_them(robot, ref) -
     torch.testing.assert_close(unflagged.qdd, paper.qdd, rtol=1e-12, atol=1e-12)
 
 
+def test_contact_planes_get_their_own_damper(robot, ref) -> None:
+    """``contact_plane_collision``: the flagged planes' damper has its own options; the others keep the paper's.
+
+    Oracles: with no option changed the two leaves partition the single plane damper's bank (same tree output);
+    with a cutoff, a tree built by hand with explicit per-map masks (all points × unflagged planes, paper's damper;
+    the arm's points × flagged planes, the cut-off damper).
+    """
+    b, planes = 3, 3
+    q, qd = _jaco_state(b, 51, robot)
+    ctx = {**_jaco_context(b, 2, planes, 52, ref, q), "plane_hand_contact": torch.tensor([[0, 1, 0], [1, 1, 0], [0, 0, 0]], dtype=DT)}
+    one = build_rmp_vices_tree(robot, hand_geoms=["hand_geom"])(q, qd, ctx)
+    split = build_rmp_vices_tree(robot, hand_geoms=["hand_geom"], contact_plane_collision={})(q, qd, ctx)
+    for field in ("qdd", "force", "metric"):
+        torch.testing.assert_close(getattr(split, field), getattr(one, field), rtol=1e-10, atol=1e-10)
+
+    tree = build_rmp_vices_tree(robot, hand_geoms=["hand_geom"], contact_plane_collision={"cutoff": 0.1})
+    res = tree(q, qd, ctx)
+    cp = robot.control_points
+    arm = np.array([name != "hand_geom" for name in cp.geom_names])
+    oracle = build_rmp_vices_tree(robot, planes=False)
+    fk = oracle.node("fk")
+    every = np.ones_like(arm)
+    for name, rows, mask_key, damper in (
+        ("all", every, "ordinary_mask", CollisionDamper()),
+        ("arm", arm, "contact_mask", CollisionDamper(cutoff=0.1)),
+    ):
+        local, radii = torch.as_tensor(cp.local_centers[rows]), torch.as_tensor(cp.radii[rows])
+        points = fk.add_map(f"{name}_points", LinkPoints(cp.link_index[rows], local, radii))
+        points.add_map(f"{name}_planes", DistanceToPlanes(mask_key=mask_key)).add_leaf(f"{name}_damper", damper)
+    contact = ctx["plane_hand_contact"]
+    masks = {"ordinary_mask": ctx["plane_mask"] * (1 - contact), "contact_mask": ctx["plane_mask"] * contact}
+    expected = oracle(q, qd, {**ctx, **masks})
+    for field in ("qdd", "force", "metric"):
+        torch.testing.assert_close(getattr(res, field), getattr(expected, field), rtol=1e-10, atol=1e-10)
+    assert (res.qdd[:2] - one.qdd[:2]).abs().max() > 1e-6  # the cutoff acts on the flagged planes
+    torch.testing.assert_close(res.qdd[2], one.qdd[2], rtol=1e-12, atol=1e-12)  # nothing flagged in row 2
+    with pytest.raises(ValueError, match="select"):
+        DistanceToPlanes(select="door")
+
+
 def test_hand_geoms_must_cover_control_points(robot) -> None:
     with pytest.raises(ValueError, match="hand_geoms.*'gripper'"):
         build_rmp_vices_tree(robot, hand_geoms=["hand_geom", "gripper"])
