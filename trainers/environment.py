@@ -88,7 +88,7 @@ def make_env(
         env = controlled_env(base, kind, ticks=ticks, **kwargs)
     # One set of statistics for all N envs (reduce_batch_dims), so a checkpoint's statistics fit an eval env of
     # any size; torchrl calls batched containers "experimental" here, the update is the exact batched one.
-    warnings.filterwarnings("ignore", message="Support of VecNormV2 for containers with non-empty batch-size")
+    warnings.filterwarnings("ignore", message="Support of (VecNormV2|FiniteVecNorm) for containers with non-empty batch-size")
     env.append_transform(
         FiniteVecNorm(in_keys=["observation"], decay=float(cfg.obs_norm.decay), eps=float(cfg.obs_norm.eps), reduce_batch_dims=True)
     )
