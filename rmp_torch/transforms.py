@@ -341,6 +341,10 @@ class VICESTransform(ControllerTransform):
 #: VICES's 21–33.  A damper that starts at 5 cm is late for a fast approach: alone, ``a = −η ẋ`` brakes 0.5 m/s
 #: to rest over ``ẋ/η`` = 5 cm.  So the range stays the paper's until the hand, which may touch the door, is
 #: guarded apart from the arm.
+#: The seventh session added that (``hand_geoms``, ``contact_plane_collision``; both off here): with the hand free
+#: of the door plane and all planes within 10 cm the scripted pull succeeds (1.14 rad), but the 4 door policies
+#: trained so had 8 / 69 / 13 / 63 collisions in 100 evaluation episodes (the wrist on the table, and the arm on
+#: the handle's grip bar, which no plane models), and 2 of 4 never took off (RESULTS.md, "The hand at the door").
 #: Runs record the resolved options in their config (``trainers.config.pin_tree_options``), so
 #: changing this dict does not change how an existing checkpoint evaluates.
 DEFAULT_TREE_OPTIONS: dict = {

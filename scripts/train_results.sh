@@ -21,6 +21,14 @@
 #   EXTRA='+controller.kwargs.tree_options.collision={cutoff:0.05}' CONTROLLERS=rmp_vices BATCHES=367 \
 #     OUTPUT=results/b367_plane_cutoff TASKS=door DOOR_SEEDS="0 1" TRAJ_SEEDS="" ./scripts/train_results.sh
 #                                                                # the cutoff-only door runs
+#   EXTRA='+controller.kwargs.tree_options={collision:{cutoff:0.1},hand_geoms:[hand_geom]}' CONTROLLERS=rmp_vices \
+#     BATCHES=367 OUTPUT=results/b367_hand TASKS=door DOOR_SEEDS="0 1 2 3" TRAJ_SEEDS="" ./scripts/train_results.sh
+#                                                                # seventh session: the hand free of the door plane
+#   EXTRA='+controller.kwargs.tree_options={collision:{cutoff:0.2},contact_plane_collision:{cutoff:0.1},hand_geoms:[hand_geom]}' \
+#     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_split TASKS=door DOOR_SEEDS="2 3" TRAJ_SEEDS="" ./scripts/train_results.sh
+#                                                                # ... and the table's damper apart from the door's
+#   CONTROLLERS=vices BATCHES=367 OUTPUT=results/b367 TASKS=door DOOR_SEEDS=2 TRAJ_SEEDS="" ./scripts/train_results.sh
+#                                                                # a third VICES door seed
 #
 # RMP-VICES runs train with rmp_torch.transforms.DEFAULT_TREE_OPTIONS *of the day* and record it in their config;
 # the shipped results/b160 RMP-VICES runs used the joint-limit barrier at nu_b 2000 and the paper's sphere
