@@ -345,6 +345,8 @@ class VICESTransform(ControllerTransform):
 #: of the door plane and all planes within 10 cm the scripted pull succeeds (1.14 rad), but the 4 door policies
 #: trained so had 8 / 69 / 13 / 63 collisions in 100 evaluation episodes (the wrist on the table, and the arm on
 #: the handle's grip bar, which no plane models), and 2 of 4 never took off (RESULTS.md, "The hand at the door").
+#: With the table's damper apart (within 20 cm) and the door plane within 10 cm, seed 3 earned 13500 reward with 19
+#: collisions (the wrist on the panel) and 0 joint-limit events, and seed 2 never took off.
 #: Runs record the resolved options in their config (``trainers.config.pin_tree_options``), so
 #: changing this dict does not change how an existing checkpoint evaluates.
 DEFAULT_TREE_OPTIONS: dict = {
