@@ -152,6 +152,13 @@ def test_bad_noise_options_fail_naming_the_field(overrides, field):
         StructuredRMPPolicy(18, noise="gaussian")
 
 
+@pytest.mark.parametrize(("option", "value"), [("hand_geoms", ["hand_geom"]), ("contact_plane_collision", {"cutoff": 0.1})])
+def test_structured_policy_refuses_the_hand_contact_options(option, value):
+    """Its in_keys do not carry ``plane_hand_contact``: the option would silently do nothing."""
+    with pytest.raises(ValueError, match=f"tree_options.{option}"):
+        StructuredRMPPolicy(18, tree_options={option: value})
+
+
 def test_metric_noise_trains_and_evaluates_deterministically(tmp_path):
     """One PPO batch with ``noise=metric``: finite KL, the metric head moved; the rebuilt actor's deterministic
     action is the tree's ``q̈`` (the mean)."""

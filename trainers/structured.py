@@ -218,9 +218,10 @@ class StructuredRMPPolicy(nn.Module):
         nn.init.zeros_(self.metric_head.weight)  # metrics start exactly at the paper's
         nn.init.zeros_(self.metric_head.bias)
         self.std = AddStateIndependentNormalScale(self.robot.dof, scale_mapping=f"biased_softplus_{float(init_std)}", scale_lb=scale_lb)
-        if (tree_options or {}).get("hand_geoms"):
-            # the policy's in_keys (POLICY_IN_KEYS) do not carry plane_hand_contact: the option would be inert
-            raise ValueError("tree_options.hand_geoms is not supported by the structured policy (it does not read plane_hand_contact)")
+        for option in ("hand_geoms", "contact_plane_collision"):
+            if (tree_options or {}).get(option):
+                # the policy's in_keys (POLICY_IN_KEYS) do not carry plane_hand_contact: the option would be inert
+                raise ValueError(f"tree_options.{option} is not supported by the structured policy (it does not read plane_hand_contact)")
         self.tree = build_rmp_vices_tree(self.robot, **{**DEFAULT_TREE_OPTIONS, **(tree_options or {}), "learned_metric": True})
         self.metric_scales = tuple(float(v) for v in metric_scales)
         self.position_scale, self.rotation_scale, self.stiffness_range = position_scale, rotation_scale, stiffness_range
