@@ -302,24 +302,18 @@ class DistanceToPlanes(TaskMap):
         n_t = normals.transpose(1, 2)  # [B, 3, L]
         x = parent.x @ n_t - dot(points, normals)[:, None, :] - radius[None, :, None]
         xd = parent.xd @ n_t
-        mask = _bank_mask(context.get(self.mask_key), parent.mask, b, p_count, l_count, x.device)
-        contact = context.get(self.contact_key)
-        if self.select == "contact" and contact is None:
-            contact = torch.zeros(b, l_count, dtype=x.dtype, device=x.device)  # no plane is flagged
-        if contact is not None and (self.contact_points is not None or self.select != "all"):
-            flagged = (contact != 0)[:, None, :].expand(b, p_count, l_count)  # [B, P, L]
-            kept = torch.ones_like(flagged)
-            if self.select == "ordinary":
-                kept = ~flagged
-            elif self.select == "contact":
-                kept = flagged
-            if self.contact_points is not None:
-                if self.contact_points.shape[0] != p_count:
-                    n_flags = self.contact_points.shape[0]
-                    raise ValueError(f"DistanceToPlanes: contact_points has {n_flags} entries for {p_count} control points")
-                kept = kept & ~(self.contact_points[None, :, None] & flagged)
-            kept = kept.reshape(b, p_count * l_count)
-            mask = kept if mask is None else mask & kept
+        plane_mask = context.get(self.mask_key)
+        flagged = self._flagged(context, b, l_count, x.device)  # [B, L] bool, or None when not needed
+        if flagged is not None and self.select != "all":
+            chosen = flagged if self.select == "contact" else ~flagged
+            plane_mask = chosen if plane_mask is None else (plane_mask != 0) & chosen
+        mask = _bank_mask(plane_mask, parent.mask, b, p_count, l_count, x.device)
+        if flagged is not None and self.contact_points is not None:
+            if self.contact_points.shape[0] != p_count:
+                n_flags = self.contact_points.shape[0]
+                raise ValueError(f"DistanceToPlanes: contact_points has {n_flags} entries for {p_count} control points")
+            free = (self.contact_points[None, :, None] & flagged[:, None, :]).reshape(b, p_count * l_count)
+            mask = ~free if mask is None else mask & ~free
         return TaskState(
             x=x.reshape(b, -1, 1),
             xd=xd.reshape(b, -1, 1),
@@ -328,6 +322,14 @@ class DistanceToPlanes(TaskMap):
             local_J=normals[:, None, :, None, :].expand(b, p_count, l_count, 1, 3),
             local_curvature=torch.zeros_like(x)[..., None],
         )
+
+    def _flagged(self, context: dict[str, Tensor], b: int, l_count: int, device: torch.device) -> Tensor | None:
+        """``[B, L]`` bool: the planes flagged in ``contact_key`` (none flagged without the key); ``None`` when this
+        map neither selects planes nor frees points."""
+        if self.select == "all" and self.contact_points is None:
+            return None
+        contact = context.get(self.contact_key)
+        return contact != 0 if contact is not None else torch.zeros(b, l_count, dtype=torch.bool, device=device)
 
 
 def _radius(points: TaskState) -> Tensor:

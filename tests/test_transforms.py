@@ -137,8 +137,9 @@ def test_rmp_inverse_reads_the_hand_contact_planes_when_the_env_has_them() -> No
     action = torch.tensor(np.random.default_rng(4).uniform(-0.5, 0.5, (2, 12)))
     hand = RMPVICESTransform(env.robot, tree_options={"hand_geoms": ["hand_geom"]})
     paper = RMPVICESTransform(env.robot)
-    out = hand.inv(state.clone().set("action", action)).get("action")
-    context = {key[-1]: hand.inv(state.clone().set("action", action)).get(key) for key in GOAL_KEYS}
+    inverted = hand.inv(state.clone().set("action", action))
+    out = inverted.get("action")
+    context = {key[-1]: inverted.get(key) for key in GOAL_KEYS}
     context.update({k: v for k, v in state["obstacles"].items()})
     context["base_position"], context["base_rotation"] = state["robot", "base_position"], state["robot", "base_rotation"]
     assert context["plane_hand_contact"].tolist() == [[0.0, 1.0]] * 2
@@ -146,13 +147,12 @@ def test_rmp_inverse_reads_the_hand_contact_planes_when_the_env_has_them() -> No
     torque = (state["robot", "mass_matrix"] @ qdd[..., None])[..., 0] + state["robot", "bias"]
     limits = torch.as_tensor(env.robot.torque_limits)
     torch.testing.assert_close(out, torque.clamp(-limits, limits))
-    assert (out - paper.inv(state.clone().set("action", action)).get("action")).abs().max() > 1e-6  # the flag acts
+    paper_out = paper.inv(state.clone().set("action", action)).get("action")
+    assert (out - paper_out).abs().max() > 1e-6  # the flag acts
     # a user env without the key: the hand is guarded like the arm (the tree's optional context)
     bare = state.clone()
     del bare["obstacles", "plane_hand_contact"]
-    torch.testing.assert_close(
-        hand.inv(bare.set("action", action)).get("action"), paper.inv(state.clone().set("action", action)).get("action")
-    )
+    torch.testing.assert_close(hand.inv(bare.set("action", action)).get("action"), paper_out)
 
 
 @pytest.mark.parametrize("kind", sorted(KINDS))

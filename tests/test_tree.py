@@ -542,6 +542,19 @@ def test_masked_obstacles_change_nothing(robot, ref) -> None:
         torch.testing.assert_close(getattr(res, field), getattr(ref_res, field), rtol=1e-12, atol=1e-12)
 
 
+def _planes_by_hand(robot, groups: list[tuple[str, np.ndarray, str, CollisionDamper]]) -> RMPTree:
+    """The RMP-VICES tree without its plane maps, plus one point map × plane map × damper per group
+    ``(name, control-point rows [P] bool, plane-mask context key, damper)``: an oracle built from the public maps."""
+    cp = robot.control_points
+    oracle = build_rmp_vices_tree(robot, planes=False)
+    fk = oracle.node("fk")
+    for name, rows, mask_key, damper in groups:
+        local, radii = torch.as_tensor(cp.local_centers[rows]), torch.as_tensor(cp.radii[rows])
+        points = fk.add_map(f"{name}_points", LinkPoints(cp.link_index[rows], local, radii))
+        points.add_map(f"{name}_planes", DistanceToPlanes(mask_key=mask_key)).add_leaf(f"{name}_damper", damper)
+    return oracle
+
+
 def test_hand_contact_planes_equal_a_tree_without_the_hand_on_them(robot, ref) -> None:
     """``hand_geoms``: the hand's points ignore the planes flagged in ``plane_hand_contact``, nothing else changes.
 
@@ -555,16 +568,10 @@ def test_hand_contact_planes_equal_a_tree_without_the_hand_on_them(robot, ref) -
     tree = build_rmp_vices_tree(robot, hand_geoms=["hand_geom"])
     res = tree(q, qd, {**ctx, "plane_hand_contact": contact}, keep=True)
 
-    cp = robot.control_points
-    is_hand = np.array([name == "hand_geom" for name in cp.geom_names])
+    is_hand = np.array([name == "hand_geom" for name in robot.control_points.geom_names])
     assert 0 < is_hand.sum() < len(is_hand)
-    oracle = build_rmp_vices_tree(robot, planes=False)
-    fk = oracle.node("fk")
-    for name, rows, mask_key in (("arm", ~is_hand, "plane_mask"), ("hand", is_hand, "hand_plane_mask")):
-        points = fk.add_map(
-            f"{name}_points", LinkPoints(cp.link_index[rows], torch.as_tensor(cp.local_centers[rows]), torch.as_tensor(cp.radii[rows]))
-        )
-        points.add_map(f"{name}_planes", DistanceToPlanes(mask_key=mask_key)).add_leaf(f"{name}_damper", CollisionDamper())
+    hand_groups = [("arm", ~is_hand, "plane_mask", CollisionDamper()), ("hand", is_hand, "hand_plane_mask", CollisionDamper())]
+    oracle = _planes_by_hand(robot, hand_groups)
     expected = oracle(q, qd, {**ctx, "hand_plane_mask": ctx["plane_mask"] * (1 - contact)})
     for field in ("qdd", "force", "metric"):
         torch.testing.assert_close(getattr(res, field), getattr(expected, field), rtol=1e-10, atol=1e-10)
@@ -595,18 +602,12 @@ def test_contact_planes_get_their_own_damper(robot, ref) -> None:
 
     tree = build_rmp_vices_tree(robot, hand_geoms=["hand_geom"], contact_plane_collision={"cutoff": 0.1})
     res = tree(q, qd, ctx)
-    cp = robot.control_points
-    arm = np.array([name != "hand_geom" for name in cp.geom_names])
-    oracle = build_rmp_vices_tree(robot, planes=False)
-    fk = oracle.node("fk")
-    every = np.ones_like(arm)
-    for name, rows, mask_key, damper in (
-        ("all", every, "ordinary_mask", CollisionDamper()),
+    arm = np.array([name != "hand_geom" for name in robot.control_points.geom_names])
+    split_groups = [
+        ("all", np.ones_like(arm), "ordinary_mask", CollisionDamper()),
         ("arm", arm, "contact_mask", CollisionDamper(cutoff=0.1)),
-    ):
-        local, radii = torch.as_tensor(cp.local_centers[rows]), torch.as_tensor(cp.radii[rows])
-        points = fk.add_map(f"{name}_points", LinkPoints(cp.link_index[rows], local, radii))
-        points.add_map(f"{name}_planes", DistanceToPlanes(mask_key=mask_key)).add_leaf(f"{name}_damper", damper)
+    ]
+    oracle = _planes_by_hand(robot, split_groups)
     contact = ctx["plane_hand_contact"]
     masks = {"ordinary_mask": ctx["plane_mask"] * (1 - contact), "contact_mask": ctx["plane_mask"] * contact}
     expected = oracle(q, qd, {**ctx, **masks})
