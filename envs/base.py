@@ -14,7 +14,9 @@ Observation keys (float32 by default, all world frame, metres / radians / N·m):
   ``base_rotation [N, 3, 3]``;
 * ``("obstacles", …)`` — ``sphere_centers [N, S, 3]``, ``sphere_radii [N, S]``, ``sphere_mask [N, S]``,
   ``plane_points [N, P, 3]``, ``plane_normals [N, P, 3]``, ``plane_mask [N, P]``, ``plane_hand_contact [N, P]``
-  (1 where the hand may touch the plane without a collision, e.g. the door panel; masks are 0/1 floats);
+  (1 where the hand may touch the plane without a collision, e.g. the door panel; masks are 0/1 floats),
+  ``plane_velocities [N, P, 3]`` (m/s, of each plane's point) and ``plane_angular_velocities [N, P, 3]``
+  (rad/s), world frame, zero for static planes (the door panel rotates about its hinge);
   the leaf names are exactly the context keys of :func:`rmp_torch.build_rmp_vices_tree`;
 * ``("safety", …)`` — ``collision``, ``joint_limit``, ``diverged`` (bool ``[N, 1]``, this tick),
   ``collision_force [N, 1]`` (largest contact normal force of a counted contact this tick, N),
@@ -281,6 +283,7 @@ class JacoBatchedEnv(EnvBase):
     def _update_planes(self) -> bool:
         """Per-tick hook for moving planes (a door panel): after every tick, reset and :meth:`refresh`
         (after :meth:`_write_observation`), rewrite rows of ``self.plane_points`` / ``self.plane_normals``
+        (and their rates ``self.plane_velocities`` / ``self.plane_angular_velocities``)
         from the current state and return ``True`` so the outputs are updated; the default (static planes,
         written only on resets) returns ``False``."""
         return False
@@ -387,6 +390,8 @@ class JacoBatchedEnv(EnvBase):
                 (("obstacles", "plane_normals"), (p, 3)),
                 (("obstacles", "plane_mask"), (p,)),
                 (("obstacles", "plane_hand_contact"), (p,)),
+                (("obstacles", "plane_velocities"), (p, 3)),
+                (("obstacles", "plane_angular_velocities"), (p, 3)),
                 (("safety", "collision_force"), (1,)),
                 (("safety", "max_collision_force"), (1,)),
                 ("reward", (1,)),
@@ -432,6 +437,8 @@ class JacoBatchedEnv(EnvBase):
         self.plane_normals = np.tile([0.0, 0.0, 1.0], (n, p, 1))
         self.plane_mask = np.zeros((n, p))
         self.plane_hand_contact = np.zeros((n, p))  # set by a task whose hand may touch a plane (the door)
+        self.plane_velocities = np.zeros((n, p, 3))  # set by a task whose planes move (:meth:`_update_planes`)
+        self.plane_angular_velocities = np.zeros((n, p, 3))
 
         # episode bookkeeping
         self.ticks = np.zeros(n, dtype=np.int64)
@@ -494,6 +501,8 @@ class JacoBatchedEnv(EnvBase):
             plane_normals=box(p, 3),
             plane_mask=mask(p),
             plane_hand_contact=mask(p),
+            plane_velocities=box(p, 3),
+            plane_angular_velocities=box(p, 3),
             shape=shape,
             device=device,
         )
@@ -745,6 +754,8 @@ class JacoBatchedEnv(EnvBase):
         if self._update_planes():
             self._outv[("obstacles", "plane_points")][:] = self.plane_points
             self._outv[("obstacles", "plane_normals")][:] = self.plane_normals
+            self._outv[("obstacles", "plane_velocities")][:] = self.plane_velocities
+            self._outv[("obstacles", "plane_angular_velocities")][:] = self.plane_angular_velocities
 
     def _write_static_outputs(self, env_ids: np.ndarray) -> None:
         """Outputs that change only on reset: base pose and obstacle geometry of ``env_ids``."""
@@ -758,6 +769,8 @@ class JacoBatchedEnv(EnvBase):
         o[("obstacles", "plane_normals")][env_ids] = self.plane_normals[env_ids]
         o[("obstacles", "plane_mask")][env_ids] = self.plane_mask[env_ids]
         o[("obstacles", "plane_hand_contact")][env_ids] = self.plane_hand_contact[env_ids]
+        o[("obstacles", "plane_velocities")][env_ids] = self.plane_velocities[env_ids]
+        o[("obstacles", "plane_angular_velocities")][env_ids] = self.plane_angular_velocities[env_ids]
 
     def _make_tensordict(self, with_reward: bool) -> TensorDictBase:
         """One tensor per dtype from the numpy buffers (fresh storage each call), split into keyed views."""

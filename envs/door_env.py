@@ -126,4 +126,6 @@ class DoorEnv(JacoBatchedEnv):
         angle = self.hinge_angle
         self.plane_normals[:, 1, 0] = -np.cos(angle)
         self.plane_normals[:, 1, 1] = -np.sin(angle)
+        # the panel turns about the vertical hinge line, on which its plane point lies (door.door_planes_from_angle)
+        self.plane_angular_velocities[:, 1, 2] = self.hinge_velocity
         return True

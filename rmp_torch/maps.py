@@ -18,7 +18,7 @@ from torch.func import jacfwd, jvp, vmap
 from rmp_torch.kinematics import LinkFrames, SerialKinematics, link_orientation, points_on_links
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.state import TaskState
-from rmp_torch.vec import dot
+from rmp_torch.vec import cross, dot
 
 #: Floor for norms that divide (a control point exactly at an obstacle centre), m.
 _NORM_FLOOR = 1e-9
@@ -260,6 +260,16 @@ class DistanceToPlanes(TaskMap):
     ``select`` picks the planes of the bank: ``"all"``, ``"ordinary"`` (those whose ``contact`` entry is 0) or
     ``"contact"`` (the flagged ones; none without the ``contact`` key), so two maps with their own dampers can
     split the planes between them (the door panel apart from the table).
+
+    ``moving=True`` makes the map time-varying, ``x(q, t) = n(t)ᵀ(p(q) − c(t)) − r``, for rigid planes that move
+    (the door panel swings towards the arm as it opens).  Optional context ``plane_velocities [B, L, 3]`` (m/s,
+    the velocity ``ċ`` of each plane's point) and ``plane_angular_velocities [B, L, 3]`` (rad/s, ``ω``, so
+    ``ṅ = ω × n``), world frame; a missing key is a zero rate.  Then ``ẋ = nᵀṗ + ṅᵀ(p − c) − nᵀċ``, the rate
+    of the distance itself, so a damper sees a plane closing in on a point at rest (RMPflow's moving
+    obstacles, Cheng et al. 2018, §IV); the Jacobian stays ``nᵀ J_p``.  The curvature (the part of ``ẍ`` that
+    is not ``J ẍ_p``) gains ``2ṅᵀṗ + n̈ᵀ(p − c) − 2ṅᵀċ`` with ``n̈ = ω × (ω × n)``, i.e. rates held constant
+    over the control tick (the tree is not told the planes' accelerations).  ``moving=False`` (the default,
+    the paper's static planes) ignores both keys.
     """
 
     SELECTIONS = ("all", "ordinary", "contact")
@@ -272,8 +282,12 @@ class DistanceToPlanes(TaskMap):
         contact_key: str = "plane_hand_contact",
         contact_points: Tensor | None = None,
         select: str = "all",
+        moving: bool = False,
+        velocity_key: str = "plane_velocities",
+        angular_velocity_key: str = "plane_angular_velocities",
     ) -> None:
         super().__init__()
+        self.moving, self.velocity_key, self.angular_velocity_key = bool(moving), velocity_key, angular_velocity_key
         if select not in self.SELECTIONS:
             raise ValueError(f"DistanceToPlanes: select must be one of {list(self.SELECTIONS)}, got {select!r}")
         self.select = select
@@ -287,10 +301,13 @@ class DistanceToPlanes(TaskMap):
         spec = {self.points_key: (count, 3), self.normals_key: (count, 3), self.mask_key: (count,)}
         if self.contact_points is not None or self.select != "all":
             spec[self.contact_key] = (count,)
+        if self.moving:
+            spec[self.velocity_key] = (count, 3)
+            spec[self.angular_velocity_key] = (count, 3)
         return spec
 
     def optional_context(self) -> set[str]:
-        return {self.mask_key, self.contact_key}
+        return {self.mask_key, self.contact_key, self.velocity_key, self.angular_velocity_key}
 
     def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
         points = context[self.points_key]
@@ -302,6 +319,9 @@ class DistanceToPlanes(TaskMap):
         n_t = normals.transpose(1, 2)  # [B, 3, L]
         x = parent.x @ n_t - dot(points, normals)[:, None, :] - radius[None, :, None]
         xd = parent.xd @ n_t
+        curvature = torch.zeros_like(x)
+        if self.moving:
+            xd, curvature = self._plane_motion(parent, context, points, normals, xd, curvature)
         plane_mask = context.get(self.mask_key)
         flagged = self._flagged(context, b, l_count, x.device)  # [B, L] bool, or None when not needed
         if flagged is not None and self.select != "all":
@@ -320,8 +340,26 @@ class DistanceToPlanes(TaskMap):
             mask=mask,
             parent=parent,
             local_J=normals[:, None, :, None, :].expand(b, p_count, l_count, 1, 3),
-            local_curvature=torch.zeros_like(x)[..., None],
+            local_curvature=curvature[..., None],
         )
+
+    def _plane_motion(
+        self, parent: TaskState, context: dict[str, Tensor], points: Tensor, normals: Tensor, xd: Tensor, curvature: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Add the planes' own motion to ``xd`` and ``curvature`` (both ``[B, P, L]``); see the class docstring."""
+        velocity = context.get(self.velocity_key)
+        omega = context.get(self.angular_velocity_key)
+        if omega is not None:
+            n_dot = cross(omega, normals)  # [B, L, 3]
+            n_ddot = cross(omega, n_dot)
+            offset = parent.x[:, :, None, :] - points[:, None, :, :]  # p − c, [B, P, L, 3]
+            xd = xd + dot(offset, n_dot[:, None])
+            curvature = curvature + 2.0 * (parent.xd @ n_dot.transpose(1, 2)) + dot(offset, n_ddot[:, None])
+            if velocity is not None:
+                curvature = curvature - 2.0 * dot(n_dot, velocity)[:, None, :]
+        if velocity is not None:
+            xd = xd - dot(normals, velocity)[:, None, :]
+        return xd, curvature
 
     def _flagged(self, context: dict[str, Tensor], b: int, l_count: int, device: torch.device) -> Tensor | None:
         """``[B, L]`` bool: the planes flagged in ``contact_key`` (none flagged without the key); ``None`` when this

@@ -15,7 +15,8 @@ Context keys: ``goal_position [B,3]``, ``goal_rotation [B,3,3]``, ``stiffness_po
 optional ``base_position [B,3]``, ``base_rotation [B,3,3]``; with ``learned_metric=True`` also the
 optional ``metric_position [B,3,3]``, ``metric_rotation [B,3,3]`` (attractor metrics) and
 ``collision_metric_scale [B]`` (:mod:`rmp_torch.metric`); with ``hand_geoms`` the optional
-``plane_hand_contact [B,L]``.
+``plane_hand_contact [B,L]``; with ``moving_planes=True`` the optional ``plane_velocities [B,L,3]`` and
+``plane_angular_velocities [B,L,3]``.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ def build_rmp_vices_tree(
     learned_metric: bool = False,
     hand_geoms: Sequence[str] = (),
     contact_plane_collision: dict[str, Any] | None = None,
+    moving_planes: bool = False,
     **tree_kwargs: Any,
 ) -> RMPTree:
     """Build the RMP-VICES tree for ``robot``.
@@ -68,6 +70,10 @@ def build_rmp_vices_tree(
     ``contact_plane_collision`` (default ``None``: one damper for all planes) gives the flagged planes a damper of
     their own, ``collision`` updated with these options (e.g. ``{"cutoff": 0.1}``), in the leaf
     ``contact_plane_damper``; the other planes (the table) keep ``collision``'s ``plane_damper``.
+    ``moving_planes=True`` makes the plane distances time-varying (:class:`DistanceToPlanes` ``moving``): the
+    dampers then see the rate at which a moving plane (the opening door panel) closes in on a control point,
+    read from the optional context keys ``plane_velocities`` / ``plane_angular_velocities``.  Default ``False``:
+    the paper's static planes, which see only the arm's own motion.
     """
     metric_keys = (METRIC_POSITION_KEY, METRIC_ROTATION_KEY, COLLISION_SCALE_KEY) if learned_metric else (None, None, None)
     collision = {"scale_key": metric_keys[2], **(collision or {})}
@@ -89,10 +95,10 @@ def build_rmp_vices_tree(
         if planes:
             contact_points = _hand_points(cp.geom_names, hand_geoms) if hand_geoms else None
             split = contact_plane_collision is not None
-            planes_map = DistanceToPlanes(contact_points=contact_points, select="ordinary" if split else "all")
+            planes_map = DistanceToPlanes(contact_points=contact_points, select="ordinary" if split else "all", moving=moving_planes)
             points.add_map("plane_distances", planes_map).add_leaf("plane_damper", CollisionDamper(**collision))
             if split:
-                contact_map = DistanceToPlanes(contact_points=contact_points, select="contact")
+                contact_map = DistanceToPlanes(contact_points=contact_points, select="contact", moving=moving_planes)
                 contact_damper = CollisionDamper(**{**collision, **contact_plane_collision})
                 points.add_map("contact_plane_distances", contact_map).add_leaf("contact_plane_damper", contact_damper)
     if joint_limits or joint_damping:

@@ -104,8 +104,8 @@ _ROBOT_KEYS = ("q", "qd", "mass_matrix", "bias", "ee_position", "ee_rotation", "
 #: The ("obstacles", …) entries of the envs, named as build_rmp_vices_tree's context keys.
 OBSTACLE_KEYS = ("sphere_centers", "sphere_radii", "sphere_mask", "plane_points", "plane_normals", "plane_mask")
 #: ("obstacles", …) entries passed on when present (a user env may not publish them): the planes the hand
-#: may touch (``build_rmp_vices_tree(hand_geoms=…)``).
-OPTIONAL_OBSTACLE_KEYS = ("plane_hand_contact",)
+#: may touch (``build_rmp_vices_tree(hand_geoms=…)``) and the planes' rates (``moving_planes=True``).
+OPTIONAL_OBSTACLE_KEYS = ("plane_hand_contact", "plane_velocities", "plane_angular_velocities")
 
 
 def _get(tensordict: TensorDictBase, key: tuple[str, ...] | str, user: str) -> Tensor:

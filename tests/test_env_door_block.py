@@ -359,3 +359,36 @@ def test_rmp_tree_runs_on_door_env_outputs() -> None:
     td["action"] = (robot["mass_matrix"] @ qdd[..., None])[..., 0] + robot["bias"]
     nxt = env.step(td)["next"]
     assert torch.isfinite(nxt["observation"]).all() and not nxt["done"].any()
+
+
+def test_door_env_publishes_the_panel_rate() -> None:
+    """The panel turns at the hinge velocity about ``+z`` (row 1; the table, row 0, and the plane points are still),
+    and ``θ̇ (ẑ × n)·(p − c)`` predicts the change of a fixed point's distance to the panel over a MuJoCo step."""
+    env = DoorEnv(2, seed=4, dtype=torch.float64, substeps=1)
+    td = env.reset()
+    np.testing.assert_allclose(td["obstacles", "plane_angular_velocities"].numpy(), 0.0)
+    env.datas[0].qpos[DOF], env.datas[0].qvel[DOF] = 0.3, 0.8  # opening
+    env.datas[1].qpos[DOF], env.datas[1].qvel[DOF] = 0.6, -0.3  # closing
+    env.refresh([0, 1])
+    td = env.current_state()
+    omega = td["obstacles", "plane_angular_velocities"].numpy()
+    np.testing.assert_allclose(omega[:, 1], [[0.0, 0.0, 0.8], [0.0, 0.0, -0.3]], atol=1e-12)
+    np.testing.assert_allclose(omega[:, 0], 0.0)
+    np.testing.assert_allclose(td["obstacles", "plane_velocities"].numpy(), 0.0)
+    point = np.array([0.45, 0.35, D.HANDLE_Z])  # in front of the panel, near the handle
+
+    def panel_distance(state: TensorDict) -> np.ndarray:
+        n, c = state["obstacles", "plane_normals"][:, 1].numpy(), state["obstacles", "plane_points"][:, 1].numpy()
+        return np.einsum("ni,ni->n", n, point - c)
+
+    before = panel_distance(td)
+    after = env.step(hold(td))["next"]
+    # the hinge damping slows the door within the tick, and MuJoCo's Euler step moves the angle at the new
+    # velocity, so the rate published after the step is the one the tick's angle change was made at
+    omega = after["obstacles", "plane_angular_velocities"].numpy()
+    np.testing.assert_allclose(omega[:, 1, 2], [d.qvel[DOF] for d in env.datas], atol=1e-12)
+    n, c = td["obstacles", "plane_normals"][:, 1].numpy(), td["obstacles", "plane_points"][:, 1].numpy()
+    predicted = np.einsum("ni,ni->n", np.cross(omega[:, 1], n), point - c)
+    measured = (panel_distance(after) - before) / env.model.opt.timestep
+    np.testing.assert_allclose(measured, predicted, rtol=0.01)
+    assert predicted[0] < -0.05 < 0.0 < predicted[1]  # the opening panel closes in on the point

@@ -239,6 +239,24 @@ def test_distance_to_planes() -> None:
     _check(fn, (_q(), _qd(), points_, normals))
 
 
+def test_distance_to_moving_planes() -> None:
+    """``moving=True``: the rate and curvature terms of the planes' own motion, in every input (the rates too)."""
+    ctx = _context()
+    points_ = torch.cat([ctx["plane_points"], torch.tensor([[[0.0, 0.6, 0.0]]], dtype=DT).expand(B, 1, 3)], dim=1)
+    normals = torch.cat([ctx["plane_normals"], torch.tensor([[[0.1, -2.0, 0.2]]], dtype=DT).expand(B, 1, 3)], dim=1)
+    gen = torch.Generator().manual_seed(8)
+    velocity, omega = (torch.randn(B, 2, 3, generator=gen, dtype=DT) for _ in range(2))
+    dist = DistanceToPlanes(moving=True)
+
+    def fn(q, qd, p, n, v, w):
+        _, points = _frames_and_points(q, qd)
+        context = {"plane_points": p, "plane_normals": n, "plane_velocities": v, "plane_angular_velocities": w}
+        out = dist(points, context)
+        return _state_tensors(out) + (out.local_J, out.local_curvature)
+
+    _check(fn, (_q(), _qd(), points_, normals, velocity, omega), fast=True)
+
+
 def test_select_coordinates_and_joint_space() -> None:
     robot = _robot()
     fk = ForwardKinematics(robot)

@@ -152,9 +152,11 @@ def test_bad_noise_options_fail_naming_the_field(overrides, field):
         StructuredRMPPolicy(18, noise="gaussian")
 
 
-@pytest.mark.parametrize(("option", "value"), [("hand_geoms", ["hand_geom"]), ("contact_plane_collision", {"cutoff": 0.1})])
-def test_structured_policy_refuses_the_hand_contact_options(option, value):
-    """Its in_keys do not carry ``plane_hand_contact``: the option would silently do nothing."""
+@pytest.mark.parametrize(
+    ("option", "value"), [("hand_geoms", ["hand_geom"]), ("contact_plane_collision", {"cutoff": 0.1}), ("moving_planes", True)]
+)
+def test_structured_policy_refuses_the_options_its_in_keys_cannot_feed(option, value):
+    """Its in_keys carry neither ``plane_hand_contact`` nor the plane rates: the option would silently do nothing."""
     with pytest.raises(ValueError, match=f"tree_options.{option}"):
         StructuredRMPPolicy(18, tree_options={option: value})
 

@@ -218,10 +218,11 @@ class StructuredRMPPolicy(nn.Module):
         nn.init.zeros_(self.metric_head.weight)  # metrics start exactly at the paper's
         nn.init.zeros_(self.metric_head.bias)
         self.std = AddStateIndependentNormalScale(self.robot.dof, scale_mapping=f"biased_softplus_{float(init_std)}", scale_lb=scale_lb)
-        for option in ("hand_geoms", "contact_plane_collision"):
+        needs = {"hand_geoms": "plane_hand_contact", "contact_plane_collision": "plane_hand_contact", "moving_planes": "the plane rates"}
+        for option, key in needs.items():
             if (tree_options or {}).get(option):
-                # the policy's in_keys (POLICY_IN_KEYS) do not carry plane_hand_contact: the option would be inert
-                raise ValueError(f"tree_options.{option} is not supported by the structured policy (it does not read plane_hand_contact)")
+                # the policy's in_keys (POLICY_IN_KEYS) do not carry the key the option reads: it would be inert
+                raise ValueError(f"tree_options.{option} is not supported by the structured policy (it does not read {key})")
         self.tree = build_rmp_vices_tree(self.robot, **{**DEFAULT_TREE_OPTIONS, **(tree_options or {}), "learned_metric": True})
         self.metric_scales = tuple(float(v) for v in metric_scales)
         self.position_scale, self.rotation_scale, self.stiffness_range = position_scale, rotation_scale, stiffness_range
