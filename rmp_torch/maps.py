@@ -265,8 +265,8 @@ class DistanceToPlanes(TaskMap):
     (the door panel swings towards the arm as it opens).  Optional context ``plane_velocities [B, L, 3]`` (m/s,
     the velocity ``ċ`` of each plane's point) and ``plane_angular_velocities [B, L, 3]`` (rad/s, ``ω``, so
     ``ṅ = ω × n``), world frame; a missing key is a zero rate.  Then ``ẋ = nᵀṗ + ṅᵀ(p − c) − nᵀċ``, the rate
-    of the distance itself, so a damper sees a plane closing in on a point at rest (RMPflow's moving
-    obstacles, Cheng et al. 2018, §IV); the Jacobian stays ``nᵀ J_p``.  The curvature (the part of ``ẍ`` that
+    of the distance itself, so a damper sees a plane closing in on a point at rest (the chain rule of a
+    time-varying task map, ``ẋ = J q̇ + ∂x/∂t``); the Jacobian stays ``nᵀ J_p``.  The curvature (the part of ``ẍ`` that
     is not ``J ẍ_p``) gains ``2ṅᵀṗ + n̈ᵀ(p − c) − 2ṅᵀċ`` with ``n̈ = ω × (ω × n)``, i.e. rates held constant
     over the control tick (the tree is not told the planes' accelerations).  ``moving=False`` (the default,
     the paper's static planes) ignores both keys.
