@@ -347,6 +347,11 @@ class VICESTransform(ControllerTransform):
 #: the handle's grip bar, which no plane models), and 2 of 4 never took off (RESULTS.md, "The hand at the door").
 #: With the table's damper apart (within 20 cm) and the door plane within 10 cm, seed 3 earned 13500 reward with 19
 #: collisions (the wrist on the panel) and 0 joint-limit events, and seed 2 never took off.
+#: The eighth session added ``moving_planes`` (off here): the door panel swings into the wrist as it opens, which a
+#: static plane's damper cannot see.  With it the split tree trained door seed 0 to 12555 reward, 3 collisions and
+#: 1 joint-limit event, and 1 of its 3 seeds never took off (RESULTS.md, "The door moves").  It is not the default
+#: yet: the shipped door runs were trained without it, and Table I labels every tree by its difference from this
+#: dict (for traj and block, whose planes are static, it changes nothing).
 #: Runs record the resolved options in their config (``trainers.config.pin_tree_options``), so
 #: changing this dict does not change how an existing checkpoint evaluates.
 DEFAULT_TREE_OPTIONS: dict = {

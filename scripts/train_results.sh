@@ -29,6 +29,16 @@
 #                                                                # ... and the table's damper apart from the door's
 #   CONTROLLERS=vices BATCHES=367 OUTPUT=results/b367 TASKS=door DOOR_SEEDS=2 TRAJ_SEEDS="" ./scripts/train_results.sh
 #                                                                # a third VICES door seed
+#   (the split EXTRA above) ... DOOR_SEEDS="0 1" ...; CONTROLLERS=vices ... DOOR_SEEDS=3 (resumed from batch 192)
+#                                                                # eighth session: 4 seeds each side
+#   EXTRA='+controller.kwargs.tree_options={collision:{cutoff:0.2},contact_plane_collision:{cutoff:0.1},hand_geoms:[hand_geom],moving_planes:true}' \
+#     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_moving TASKS=door DOOR_SEEDS="0 2 3" TRAJ_SEEDS="" ./scripts/train_results.sh
+#                                                                # ... the split tree with moving planes
+#   EXTRA='+controller.kwargs.tree_options={collision:{cutoff:0.2},contact_plane_collision:{cutoff:0.1,rest_speed:0.005,repulsion:1.0,length:0.01},hand_geoms:[hand_geom],moving_planes:true}' \
+#     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_hold TASKS=door DOOR_SEEDS=3 TRAJ_SEEDS="" ./scripts/train_results.sh
+#                                                                # ... and the door plane with a rest metric
+#   EXTRA='+controller.kwargs.tree_options={planes:false}' CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_noplanes \
+#     TASKS=door DOOR_SEEDS=2 TRAJ_SEEDS="" ./scripts/train_results.sh   # ablation: no plane dampers (the stalls)
 #
 # RMP-VICES runs train with rmp_torch.transforms.DEFAULT_TREE_OPTIONS *of the day* and record it in their config;
 # the shipped results/b160 RMP-VICES runs used the joint-limit barrier at nu_b 2000 and the paper's sphere
