@@ -32,7 +32,7 @@
 #   (the split EXTRA above) ... DOOR_SEEDS="0 1" ...; CONTROLLERS=vices ... DOOR_SEEDS=3 (resumed from batch 192)
 #                                                                # eighth session: 4 seeds each side
 #   EXTRA='+controller.kwargs.tree_options={collision:{cutoff:0.2},contact_plane_collision:{cutoff:0.1},hand_geoms:[hand_geom],moving_planes:true}' \
-#     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_moving TASKS=door DOOR_SEEDS="0 2 3" TRAJ_SEEDS="" ./scripts/train_results.sh
+#     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_moving TASKS=door DOOR_SEEDS="0 1 2 3" TRAJ_SEEDS="" ./scripts/train_results.sh
 #                                                                # ... the split tree with moving planes
 #   EXTRA='+controller.kwargs.tree_options={collision:{cutoff:0.2},contact_plane_collision:{cutoff:0.1,rest_speed:0.005,repulsion:1.0,length:0.01},hand_geoms:[hand_geom],moving_planes:true}' \
 #     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_hold TASKS=door DOOR_SEEDS=3 TRAJ_SEEDS="" ./scripts/train_results.sh
