@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from tree_torques import tree_torques
 
 from envs import door as D
 from envs.door_env import DoorEnv
 from rmp_torch import DistanceToPlanes, TaskState
-from rmp_torch.transforms import GOAL_KEYS, RMPVICESTransform
+from rmp_torch.transforms import RMPVICESTransform
 
 DT = torch.float64
 
@@ -105,11 +106,6 @@ def test_transform_passes_the_plane_rates_to_a_moving_tree() -> None:
     opening["obstacles", "plane_angular_velocities"] = rates
     inverted = moving.inv(opening.clone().set("action", action))
     out = inverted.get("action")
-    context = {key[-1]: inverted.get(key) for key in GOAL_KEYS}
-    context.update({k: v for k, v in opening["obstacles"].items()})
-    context["base_position"], context["base_rotation"] = state["robot", "base_position"], state["robot", "base_rotation"]
-    qdd = moving.tree(opening["robot", "q"], opening["robot", "qd"], context).qdd
-    torque = (opening["robot", "mass_matrix"] @ qdd[..., None])[..., 0] + opening["robot", "bias"]
     limits = torch.as_tensor(env.robot.torque_limits)
-    torch.testing.assert_close(out, torque.clamp(-limits, limits))
+    torch.testing.assert_close(out, tree_torques(moving, inverted, opening).clamp(-limits, limits))
     assert (out - paper.inv(opening.clone().set("action", action)).get("action")).abs().max() > 1e-6

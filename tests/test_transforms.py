@@ -18,6 +18,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
+from tree_torques import tree_torques
 
 from envs.door_env import DoorEnv
 from envs.traj_follow import TrajFollowEnv
@@ -117,11 +118,7 @@ def test_rmp_inverse_matches_the_tree_called_directly() -> None:
     action = torch.tensor(np.random.default_rng(3).uniform(-0.5, 0.5, (3, 12)))
     t = RMPVICESTransform(env.robot)
     out = t.inv(state.clone().set("action", action))
-    context = {key[-1]: out.get(key) for key in GOAL_KEYS}
-    context.update({k: v for k, v in state["obstacles"].items()})
-    context["base_position"], context["base_rotation"] = state["robot", "base_position"], state["robot", "base_rotation"]
-    qdd = t.tree(state["robot", "q"], state["robot", "qd"], context).qdd
-    torque = (state["robot", "mass_matrix"] @ qdd[..., None])[..., 0] + state["robot", "bias"]
+    torque = tree_torques(t, out, state)
     limits = torch.as_tensor(env.robot.torque_limits)
     torch.testing.assert_close(out.get("action"), torque.clamp(-limits, limits))
     fraction = (torque.abs() > limits).double().mean(-1, keepdim=True)
@@ -139,14 +136,9 @@ def test_rmp_inverse_reads_the_hand_contact_planes_when_the_env_has_them() -> No
     paper = RMPVICESTransform(env.robot)
     inverted = hand.inv(state.clone().set("action", action))
     out = inverted.get("action")
-    context = {key[-1]: inverted.get(key) for key in GOAL_KEYS}
-    context.update({k: v for k, v in state["obstacles"].items()})
-    context["base_position"], context["base_rotation"] = state["robot", "base_position"], state["robot", "base_rotation"]
-    assert context["plane_hand_contact"].tolist() == [[0.0, 1.0]] * 2
-    qdd = hand.tree(state["robot", "q"], state["robot", "qd"], context).qdd
-    torque = (state["robot", "mass_matrix"] @ qdd[..., None])[..., 0] + state["robot", "bias"]
+    assert state["obstacles", "plane_hand_contact"].tolist() == [[0.0, 1.0]] * 2
     limits = torch.as_tensor(env.robot.torque_limits)
-    torch.testing.assert_close(out, torque.clamp(-limits, limits))
+    torch.testing.assert_close(out, tree_torques(hand, inverted, state).clamp(-limits, limits))
     paper_out = paper.inv(state.clone().set("action", action)).get("action")
     assert (out - paper_out).abs().max() > 1e-6  # the flag acts
     # a user env without the key: the hand is guarded like the arm (the tree's optional context)
