@@ -22,6 +22,10 @@ from conftest import assert_same_training_state
 from torchrl.data import Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from envs.door_env import DoorEnv
+from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE, goal_command
+from rmp_torch.metric import scale_metric_action
+from rmp_torch.scenes import STIFFNESS_RANGE
 from trainers.checkpoint import load_checkpoint
 from trainers.cli import main
 from trainers.config import ConfigError, compose_config, validate_train_config
@@ -77,10 +81,13 @@ def test_env_holds_raw_state_and_the_actor_is_structured():
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """``rmp-vices train`` (2 batches, door, this controller), then ``rmp-vices evaluate`` of its checkpoint."""
+    """``rmp-vices train`` (2 batches, door, this controller), then ``rmp-vices evaluate`` of its checkpoint.
+
+    With the paper's planes (``task.tree_options=null``): their dampers weigh every distance, so the collision
+    scale gets a gradient in these few states near home; the door's own plane dampers act within 10-20 cm only."""
     root = tmp_path_factory.mktemp("metric_grad")
     with redirect_stdout(io.StringIO()):
-        assert main(["train", *TINY, f"run_dir={root / 'run'}"]) == 0
+        assert main(["train", *TINY, "task.tree_options=null", f"run_dir={root / 'run'}"]) == 0
         assert main(["evaluate", f"checkpoint={root / 'run'}", "episodes=2", "num_envs=2", "seed=3", f"out_dir={root / 'eval'}"]) == 0
     return root
 
@@ -152,13 +159,34 @@ def test_bad_noise_options_fail_naming_the_field(overrides, field):
         StructuredRMPPolicy(18, noise="gaussian")
 
 
-@pytest.mark.parametrize(
-    ("option", "value"), [("hand_geoms", ["hand_geom"]), ("contact_plane_collision", {"cutoff": 0.1}), ("moving_planes", True)]
-)
-def test_structured_policy_refuses_the_options_its_in_keys_cannot_feed(option, value):
-    """Its in_keys carry neither ``plane_hand_contact`` nor the plane rates: the option would silently do nothing."""
-    with pytest.raises(ValueError, match=f"tree_options.{option}"):
-        StructuredRMPPolicy(18, tree_options={option: value})
+def test_structured_policy_feeds_the_door_tree_its_optional_keys():
+    """With the door's tree options (the hand free of the panel, moving planes) the structured policy's ``q̈`` is
+    its tree's on the env's whole scene, the hand-contact flags and the plane rates included.  The oracle builds the
+    context from the state directly; the same call with the panel's rate zeroed differs, so the rate is read."""
+    env = DoorEnv(2, seed=5, dtype=torch.float64)
+    state = env.current_state()
+    rates = torch.zeros(2, 2, 3, dtype=torch.float64)
+    rates[:, 1, 2] = -1.0  # the panel closes in on the arm at home (tests/test_moving_planes.py)
+    state["obstacles", "plane_angular_velocities"] = rates
+    options = {"hand_geoms": ["hand_geom"], "contact_plane_collision": {"cutoff": 0.5}, "moving_planes": True}
+    torch.manual_seed(0)
+    policy = StructuredRMPPolicy(state["observation"].shape[-1], env.robot, tree_options=options).double()
+    assert {"plane_hand_contact", "plane_angular_velocities"} <= set(policy.tree.context_spec()[0])
+
+    def policy_qdd(td):
+        return policy(td["observation"], *[td.get(key) for key in POLICY_IN_KEYS[1:]])[0]
+
+    vices, metric = policy.agent_command(state["observation"])
+    robot = {k: state["robot", k] for k in ("ee_position", "ee_rotation")}
+    context = goal_command(vices, robot["ee_position"], robot["ee_rotation"], POSITION_SCALE, ROTATION_SCALE, STIFFNESS_RANGE)
+    context.update(scale_metric_action(metric).as_context())
+    context.update({k: v for k, v in state["obstacles"].items()})
+    context["base_position"], context["base_rotation"] = state["robot", "base_position"], state["robot", "base_rotation"]
+    expected = policy.tree(state["robot", "q"], state["robot", "qd"], context).qdd
+    torch.testing.assert_close(policy_qdd(state), expected, rtol=0, atol=0)
+    resting = state.clone()
+    resting["obstacles", "plane_angular_velocities"] = torch.zeros_like(rates)
+    assert float((policy_qdd(resting) - expected).abs().max()) > 1e-6
 
 
 def test_metric_noise_trains_and_evaluates_deterministically(tmp_path):

@@ -41,7 +41,7 @@ from trainers.evaluate import (
     with_deployed_tree,
     write_table,
 )
-from trainers.ppo import PPOTrainer
+from trainers.ppo import PPOTrainer, check_resumable
 
 TINY = ["env.compile_tree=false", "env.num_envs=2", "env.episode_steps=4", "env.ticks=2", "collector.frames_per_batch=8"]
 TINY += ["collector.batches=2", "loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
@@ -91,6 +91,47 @@ def test_a_user_option_is_pinned_over_the_defaults():
     assert "tree_options" not in cfg.controller.kwargs or cfg.controller.kwargs.tree_options == {"joint_damping": False}  # not mutated
 
 
+def _door_leaves(cfg) -> tuple[set[str], list[bool]]:
+    """Leaf names of the RMP tree that ``make_env(cfg)`` builds, and the ``moving`` flags of its plane maps."""
+    from rmp_torch.maps import DistanceToPlanes
+    from trainers.environment import make_env
+
+    env = make_env(cfg, num_envs=1, seed=0, episode_steps=1)
+    try:
+        (rmp,) = [t for t in env.transform if isinstance(t, transforms.RMPVICESTransform)]
+        leaves = {name for _, node in rmp.tree.nodes() for name in node.leaves}
+        return leaves, [m.moving for m in rmp.tree.modules() if isinstance(m, DistanceToPlanes)]
+    finally:
+        env.close()
+
+
+def test_the_door_task_options_sit_between_the_defaults_and_the_controllers():
+    """``task.tree_options`` (configs/task/door.yaml) over ``DEFAULT_TREE_OPTIONS``, under the controller's own; the
+    env built from the unpinned config has the door's leaves (the hand's own panel damper, moving planes)."""
+    door = compose_config("train", [*TINY, "task=door", "controller=rmp_vices"])
+    task = OmegaConf.to_container(door.task.tree_options)
+    assert task and task.get("moving_planes") is True and task.get("hand_geoms")
+    pinned = OmegaConf.to_container(PPOTrainer(door).cfg.controller.kwargs.tree_options)
+    assert pinned == {**transforms.DEFAULT_TREE_OPTIONS, **task}
+    leaves, moving = _door_leaves(door)
+    assert "contact_plane_damper" in leaves and moving == [True, True]
+    # the controller's option wins over the task's, per top-level key
+    override = compose_config(
+        "train", [*TINY, "task=door", "controller=rmp_vices", "+controller.kwargs.tree_options={moving_planes:false}"]
+    )
+    assert OmegaConf.to_container(PPOTrainer(override).cfg.controller.kwargs.tree_options) == {
+        **transforms.DEFAULT_TREE_OPTIONS,
+        **task,
+        "moving_planes": False,
+    }
+    assert _door_leaves(override)[1] == [False, False]
+    # the other tasks keep the defaults
+    traj = compose_config("train", [*TINY, "task=traj", "controller=rmp_vices"])
+    assert OmegaConf.to_container(PPOTrainer(traj).cfg.controller.kwargs.tree_options) == transforms.DEFAULT_TREE_OPTIONS
+    with pytest.raises(ConfigError, match=r"'task.tree_options.bogus'"):
+        validate_train_config(compose_config("train", [*TINY, "task=door", "controller=vices", "+task.tree_options.bogus=1"]))
+
+
 def test_a_checkpoint_evaluates_with_its_own_tree_after_the_defaults_change(runs, monkeypatch):
     state = load_checkpoint(runs["rmp"])
     trained = float(transforms.DEFAULT_TREE_OPTIONS["joint_limit"]["nu_b"])
@@ -131,6 +172,20 @@ def test_resuming_after_the_defaults_change_names_the_tree_options(runs, monkeyp
     monkeypatch.setattr(transforms, "DEFAULT_TREE_OPTIONS", _changed_defaults(7.0))
     with pytest.raises(ConfigError, match=r"controller\.kwargs\.tree_options\.joint_limit\.nu_b"):
         PPOTrainer(cfg).maybe_resume()
+
+
+def test_resuming_checks_the_task_tree_options_through_the_pinned_tree(runs):
+    """``task.tree_options`` acts only through the pinned options: a run saved before the key (none in its config)
+    resumes under task options that pin the same tree, and a task option that changes the tree is named there."""
+    state = load_checkpoint(runs["rmp"])
+    assert "tree_options" in state["cfg"]["task"]
+    older = copy.deepcopy(state)
+    older["cfg"]["task"].pop("tree_options")
+    same = compose_config("train", [*TINY, f"run_dir={runs['rmp']}", "+task.tree_options.joint_damping=true"])
+    check_resumable(upgrade_run_config(OmegaConf.create(older["cfg"])), PPOTrainer(same).cfg)
+    other = compose_config("train", [*TINY, f"run_dir={runs['rmp']}", "+task.tree_options.joint_damping=false"])
+    with pytest.raises(ConfigError, match=r"controller\.kwargs\.tree_options\.joint_damping"):
+        check_resumable(upgrade_run_config(OmegaConf.create(older["cfg"])), PPOTrainer(other).cfg)
 
 
 def test_the_evaluation_cache_is_keyed_by_the_tree(runs, monkeypatch):

@@ -204,15 +204,22 @@ def _validate_controller(cfg: DictConfig) -> None:
 
 
 def validate_tree_options(cfg: DictConfig) -> None:
-    """The tree options (:func:`tree_options_field`), if given, must be ``build_rmp_vices_tree`` options."""
+    """The tree options (``task.tree_options`` and :func:`tree_options_field`), if given, must be
+    ``build_rmp_vices_tree`` options.  The task's are checked for every controller, so a typo there surfaces in a
+    VICES run too."""
+    from rmp_torch.rmp_vices import build_rmp_vices_tree
+
+    task_options = cfg.task.get("tree_options", None)
+    if task_options is not None:
+        if not isinstance(task_options, DictConfig):
+            raise ConfigError(f"'task.tree_options' must be a mapping of build_rmp_vices_tree options, got {task_options!r}")
+        _check_kwargs("task.tree_options", task_options, [build_rmp_vices_tree])
     field = tree_options_field(cfg)
     options = OmegaConf.select(cfg, field) if field else None
     if options is None:
         return
     if not isinstance(options, DictConfig):
         raise ConfigError(f"'{field}' must be a mapping of build_rmp_vices_tree options, got {options!r}")
-    from rmp_torch.rmp_vices import build_rmp_vices_tree
-
     _check_kwargs(field, options, [build_rmp_vices_tree])
 
 
@@ -255,22 +262,34 @@ def tree_options_field(cfg: DictConfig) -> str | None:
     return "controller.kwargs.tree_options" if kind == "rmp_vices" else None
 
 
-def resolved_tree_options(given: Mapping[str, Any] | None) -> dict:
-    """``given`` over ``DEFAULT_TREE_OPTIONS`` (per top-level option, as the transform and the structured actor merge)."""
+def resolved_tree_options(given: Mapping[str, Any] | None, task: Mapping[str, Any] | None = None) -> dict:
+    """``given`` over the task's options ``task`` over ``DEFAULT_TREE_OPTIONS`` (per top-level option, as the transform
+    and the structured actor merge)."""
     from rmp_torch.transforms import DEFAULT_TREE_OPTIONS
 
-    return copy.deepcopy({**DEFAULT_TREE_OPTIONS, **dict(given or {})})
+    return copy.deepcopy({**DEFAULT_TREE_OPTIONS, **dict(task or {}), **dict(given or {})})
+
+
+def task_tree_options(cfg: DictConfig) -> dict:
+    """``task.tree_options``: the tree options a task sets for every controller with a tree (``{}`` if none).
+
+    The door sets some (``configs/task/door.yaml``): its panel moves and its hand must touch it, which the
+    paper's static, all-guarding planes do not model.  A controller's own ``tree_options`` override them."""
+    options = cfg.task.get("tree_options", None)
+    return dict(OmegaConf.to_container(options, resolve=True)) if options else {}
 
 
 def pin_tree_options(cfg: DictConfig) -> DictConfig:
-    """A copy of ``cfg`` whose tree options (:func:`tree_options_field`) are the resolved ones; ``cfg`` if it has no tree."""
+    """A copy of ``cfg`` whose tree options (:func:`tree_options_field`) are the resolved ones (the controller's over the
+    task's over the defaults); ``cfg`` if it has no tree.  Idempotent: pinned options are complete, so they win."""
     field = tree_options_field(cfg)
     if field is None:
         return cfg
     given = OmegaConf.select(cfg, field)
     pinned = copy.deepcopy(cfg)
     with open_dict(pinned):
-        OmegaConf.update(pinned, field, resolved_tree_options(OmegaConf.to_container(given) if given else None), merge=False)
+        options = resolved_tree_options(OmegaConf.to_container(given) if given else None, task_tree_options(cfg))
+        OmegaConf.update(pinned, field, options, merge=False)
     return pinned
 
 

@@ -33,7 +33,7 @@ from torchrl.envs import ClipTransform, RewardSum, StepCounter, TransformedEnv, 
 
 import envs  # noqa: E402
 from rmp_torch.transforms import controlled_env  # noqa: E402
-from trainers.config import INVERSE_DYNAMICS, controller_kind  # noqa: E402
+from trainers.config import INVERSE_DYNAMICS, controller_kind, pin_tree_options  # noqa: E402
 from trainers.structured import InverseDynamicsTransform  # noqa: E402
 
 
@@ -79,6 +79,7 @@ def make_env(
         seed=int(seed),
         **OmegaConf.to_container(cfg.task.env_kwargs, resolve=True),
     )
+    cfg = pin_tree_options(cfg)  # the task's tree options under the controller's (a no-op for a pinned run config)
     kind, kwargs = controller_kind(cfg), OmegaConf.to_container(cfg.controller.kwargs, resolve=True)
     if kind == INVERSE_DYNAMICS:  # not one of controlled_env's names: pass the transform itself
         env = controlled_env(base, InverseDynamicsTransform(base.robot, **kwargs), ticks=ticks)

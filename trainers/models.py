@@ -22,7 +22,7 @@ from torchrl.data import Composite
 from torchrl.envs import EnvBase, ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
-from trainers.config import INVERSE_DYNAMICS, controller_kind
+from trainers.config import INVERSE_DYNAMICS, controller_kind, pin_tree_options
 from trainers.structured import StructuredRMPPolicy, make_structured_actor
 
 
@@ -73,6 +73,7 @@ def build_actor(cfg: DictConfig, env: EnvBase) -> ProbabilisticActor:
     action_spec = env.full_action_spec_unbatched
     if controller_kind(cfg) != INVERSE_DYNAMICS:
         return make_actor(obs_size, action_spec, cfg.model)
+    cfg = pin_tree_options(cfg)  # the task's tree options under the policy's (a no-op for a pinned run config)
     options = OmegaConf.to_container(cfg.controller.get("policy", None) or {}, resolve=True)
     policy = StructuredRMPPolicy(
         obs_size,

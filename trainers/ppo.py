@@ -44,7 +44,8 @@ from trainers.metrics import batch_metrics
 from trainers.models import build_actor, make_critic
 
 #: Config fields a resumed run may change (budget and bookkeeping); any other difference is an error.
-#: (``env.compile_tree`` changes only the speed: the compiled tree computes the eager one's values to rounding.)
+#: (``env.compile_tree`` changes only the speed: the compiled tree computes the eager one's values to rounding;
+#: ``task.tree_options`` reaches the tree only through the pinned ``tree_options``, which must match.)
 RESUMABLE_CHANGES = (
     "collector.batches",
     "collector.total_frames",
@@ -54,6 +55,7 @@ RESUMABLE_CHANGES = (
     "run_dir",
     "checkpoint.keep",
     "env.compile_tree",
+    "task.tree_options",
 )
 #: Keys the PPO update reads from a collected batch for the MLP actor (the rest — robot state, scene — is dropped
 #: early); :func:`ppo_keys` adds the actor's and critic's other inputs (the structured actor's robot state and scene).

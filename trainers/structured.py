@@ -59,11 +59,21 @@ from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.scenes import STIFFNESS_RANGE
-from rmp_torch.transforms import DEFAULT_TREE_OPTIONS, HELD_ACCELERATION_KEY, OBSTACLE_KEYS, VICES_ACTION_SIZE, ControllerTransform
+from rmp_torch.transforms import (
+    DEFAULT_TREE_OPTIONS,
+    HELD_ACCELERATION_KEY,
+    OBSTACLE_KEYS,
+    OPTIONAL_OBSTACLE_KEYS,
+    VICES_ACTION_SIZE,
+    ControllerTransform,
+)
 
 #: State entries the policy reads (besides ``"observation"``): robot state and scene, as the env writes them.
 POLICY_ROBOT_KEYS = ("q", "qd", "ee_position", "ee_rotation", "base_position", "base_rotation")
-POLICY_OBSTACLE_KEYS = OBSTACLE_KEYS
+#: The scene, with the entries only some tree options read (``plane_hand_contact`` for ``hand_geoms`` /
+#: ``contact_plane_collision``, the plane rates for ``moving_planes``): every env of ``envs`` publishes them, and a
+#: TensorDictModule's in_keys are fixed, so the policy reads them whatever its tree (unused entries pass through).
+POLICY_OBSTACLE_KEYS = (*OBSTACLE_KEYS, *OPTIONAL_OBSTACLE_KEYS)
 POLICY_IN_KEYS = ["observation", *[("robot", k) for k in POLICY_ROBOT_KEYS], *[("obstacles", k) for k in POLICY_OBSTACLE_KEYS]]
 #: ``noise`` options of :class:`StructuredRMPPolicy`: where the exploration noise of ``q̈`` comes from.
 NOISE_TYPES = ("isotropic", "metric")
@@ -162,7 +172,8 @@ class StructuredRMPPolicy(nn.Module):
     """Observation + robot state → mean joint acceleration through the RMP-VICES tree, and its std.
 
     ``forward(observation, q, qd, ee_position, ee_rotation, base_position, base_rotation, sphere_centers,
-    sphere_radii, sphere_mask, plane_points, plane_normals, plane_mask) -> (loc, scale)``, all ``[*B, …]``
+    sphere_radii, sphere_mask, plane_points, plane_normals, plane_mask, plane_hand_contact, plane_velocities,
+    plane_angular_velocities) -> (loc, scale)``, all ``[*B, …]``
     (shapes of the env's ``("robot", …)`` / ``("obstacles", …)`` entries, world frame, SI units);
     ``loc [*B, n]`` is the tree's ``q̈`` (rad/s²), ``scale [*B, n]`` the std; with ``noise="metric"`` it returns
     ``(loc, scale, metric)``, ``metric [*B, n, n]`` the tree's root metric.  The dtype of the parameters
@@ -218,11 +229,6 @@ class StructuredRMPPolicy(nn.Module):
         nn.init.zeros_(self.metric_head.weight)  # metrics start exactly at the paper's
         nn.init.zeros_(self.metric_head.bias)
         self.std = AddStateIndependentNormalScale(self.robot.dof, scale_mapping=f"biased_softplus_{float(init_std)}", scale_lb=scale_lb)
-        needs = {"hand_geoms": "plane_hand_contact", "contact_plane_collision": "plane_hand_contact", "moving_planes": "the plane rates"}
-        for option, key in needs.items():
-            if (tree_options or {}).get(option):
-                # the policy's in_keys (POLICY_IN_KEYS) do not carry the key the option reads: it would be inert
-                raise ValueError(f"tree_options.{option} is not supported by the structured policy (it does not read {key})")
         self.tree = build_rmp_vices_tree(self.robot, **{**DEFAULT_TREE_OPTIONS, **(tree_options or {}), "learned_metric": True})
         self.metric_scales = tuple(float(v) for v in metric_scales)
         self.position_scale, self.rotation_scale, self.stiffness_range = position_scale, rotation_scale, stiffness_range
