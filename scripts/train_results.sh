@@ -39,6 +39,10 @@
 #                                                                # ... and the door plane with a rest metric
 #   EXTRA='+controller.kwargs.tree_options={planes:false}' CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_noplanes \
 #     TASKS=door DOOR_SEEDS=2 TRAJ_SEEDS="" ./scripts/train_results.sh   # ablation: no plane dampers (the stalls)
+#   (the moving-planes EXTRA above) ... DOOR_SEEDS="4 5" ...; CONTROLLERS=vices ... DOOR_SEEDS="4 5" ...
+#   EXTRA='+controller.kwargs.tree_options={collision:{cutoff:0.05},contact_plane_collision:{cutoff:0.1},hand_geoms:[hand_geom],moving_planes:true}' \
+#     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_table5 TASKS=door DOOR_SEEDS="0 1 3" TRAJ_SEEDS="" ./scripts/train_results.sh
+#                                                                # ninth session: 6 door seeds each side; the table within 5 cm
 #
 # RMP-VICES runs train with rmp_torch.transforms.DEFAULT_TREE_OPTIONS *of the day* and record it in their config;
 # the shipped results/b160 RMP-VICES runs used the joint-limit barrier at nu_b 2000 and the paper's sphere
@@ -46,6 +50,9 @@
 #
 # BATCHES defaults to 40 (164k agent frames per run), a tenth of the paper's 367: see RESULTS.md.
 # A finished run (checkpoints/last.pt at its budget) is resumed as a no-op, so the script can be re-run.
+# Since the ninth session the door task sets tree options of its own (configs/task/door.yaml, the moving-planes tree
+# above): a door RMP-VICES run started before then, with another tree, resumes only with EXTRA=task.tree_options=null
+# and its own tree override (the resume check names the first differing option).
 set -euo pipefail
 BATCHES=${BATCHES:-40}
 OUTPUT=${OUTPUT:-results}
