@@ -352,6 +352,10 @@ class VICESTransform(ControllerTransform):
 #: 1 joint-limit event, and 2 of its 4 seeds never took off (RESULTS.md, "The door moves").  It is not the default
 #: yet: the shipped door runs were trained without it, and Table I labels every tree by its difference from this
 #: dict (for traj and block, whose planes are static, it changes nothing).
+#: The ninth session gave the door task these options of its own (``task.tree_options`` in configs/task/door.yaml:
+#: the split tree with moving planes), which the trainer puts between this dict and a controller's options; over
+#: 6 door seeds each side RMP-VICES then had +11 % reward, −70 % collisions and −90 % joint-limit events against
+#: VICES (RESULTS.md).  This dict stays the tree of the tasks whose planes stay still and are never touched.
 #: Runs record the resolved options in their config (``trainers.config.pin_tree_options``), so
 #: changing this dict does not change how an existing checkpoint evaluates.
 DEFAULT_TREE_OPTIONS: dict = {
