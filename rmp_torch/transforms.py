@@ -349,9 +349,9 @@ class VICESTransform(ControllerTransform):
 #: collisions (the wrist on the panel) and 0 joint-limit events, and seed 2 never took off.
 #: The eighth session added ``moving_planes`` (off here): the door panel swings into the wrist as it opens, which a
 #: static plane's damper cannot see.  With it the split tree trained door seed 0 to 12555 reward, 3 collisions and
-#: 1 joint-limit event, and 2 of its 4 seeds never took off (RESULTS.md, "The door moves").  It is not the default
-#: yet: the shipped door runs were trained without it, and Table I labels every tree by its difference from this
-#: dict (for traj and block, whose planes are static, it changes nothing).
+#: 1 joint-limit event, and 2 of its 4 seeds never took off (RESULTS.md, "The door moves").  It is not in this dict
+#: (the shipped default-tree door runs were trained without it, and Table I labels every tree by its difference from this
+#: dict; for traj and block, whose planes are static, it changes nothing).
 #: The ninth session gave the door task these options of its own (``task.tree_options`` in configs/task/door.yaml:
 #: the split tree with moving planes), which the trainer puts between this dict and a controller's options; over
 #: 6 door seeds each side RMP-VICES then had +11 % reward, −70 % collisions and −90 % joint-limit events against

@@ -23,6 +23,7 @@ from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
+from tree_torques import tree_context
 
 from envs.traj_follow import TrajFollowEnv
 from rmp_torch.leaves import CollisionDamper, ImpedanceAttractor, OrientationAttractor
@@ -64,13 +65,6 @@ def numpy_metric(a: np.ndarray, sd: float = DIAGONAL_SCALE, so: float = OFF_DIAG
     a = np.clip(a, -1, 1)
     low = np.array([[np.exp(sd * a[0]), 0, 0], [so * a[3], np.exp(sd * a[1]), 0], [so * a[4], so * a[5], np.exp(sd * a[2])]])
     return low @ low.T
-
-
-def tree_context(state: TensorDict, command: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    context = dict(command)
-    context.update({k: v for k, v in state["obstacles"].items()})
-    context["base_position"], context["base_rotation"] = state["robot", "base_position"], state["robot", "base_rotation"]
-    return context
 
 
 # ---------------------------------------------------------------------------------------------

@@ -21,6 +21,7 @@ import torch
 from conftest import assert_same_training_state
 from torchrl.data import Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tree_torques import tree_context
 
 from envs.door_env import DoorEnv
 from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE, goal_command
@@ -178,10 +179,8 @@ def test_structured_policy_feeds_the_door_tree_its_optional_keys():
 
     vices, metric = policy.agent_command(state["observation"])
     robot = {k: state["robot", k] for k in ("ee_position", "ee_rotation")}
-    context = goal_command(vices, robot["ee_position"], robot["ee_rotation"], POSITION_SCALE, ROTATION_SCALE, STIFFNESS_RANGE)
-    context.update(scale_metric_action(metric).as_context())
-    context.update({k: v for k, v in state["obstacles"].items()})
-    context["base_position"], context["base_rotation"] = state["robot", "base_position"], state["robot", "base_rotation"]
+    command = goal_command(vices, robot["ee_position"], robot["ee_rotation"], POSITION_SCALE, ROTATION_SCALE, STIFFNESS_RANGE)
+    context = tree_context(state, {**command, **scale_metric_action(metric).as_context()})
     expected = policy.tree(state["robot", "q"], state["robot", "qd"], context).qdd
     torch.testing.assert_close(policy_qdd(state), expected, rtol=0, atol=0)
     resting = state.clone()
