@@ -18,6 +18,9 @@ seed: 0
 # of 64) and on a shared 2-core machine an OpenMP parallel region stalls whenever the other core is busy — measured
 # here with a neighbour holding one core: torch.tanh on [64, 64] took 7-10 ms with 2 threads, 2.6 µs with 1.
 torch_threads: 1
+# where the learner (policy, value net, GAE, the PPO update) runs: cpu | cuda | cuda:1 ...; the envs and the collector
+# workers stay on the CPU (their policy is a CPU copy synced before every batch)
+device: cpu
 
 env:
   num_envs: 64             # simulations in one batched env.  Fastest of 16/32/64 on 2 cores (benchmarks/train.py, 1 batch,
@@ -35,6 +38,12 @@ collector:
   frames_per_batch: 4096   # agent steps per PPO batch, all envs together (paper: 4096 steps per epoch)
   batches: 367             # training budget in batches (paper: 367 epochs, 1.6 M frames)
   total_frames: null       # alternative budget in frames (a multiple of frames_per_batch); overrides batches
+  workers: auto            # collector processes, each with env.num_envs / workers envs and one torch thread
+                           # (trainers/collectors.py); 0: collection in the trainer's process (one core).  auto: one per
+                           # core, at most env.num_envs / 16 (BENCHMARKS.md: 2 workers on 2 cores, ~2x the 1-process rate)
+  backend: local           # local: TorchRL MultiSyncCollector (processes on this machine) | ray: TorchRL RayCollector
+  ray_address: null        # backend=ray: null starts a local Ray instance; "auto" or "host:6379" joins a running cluster
+  ray_memory_gb: 2.0       # backend=ray: memory Ray reserves per worker (1 CPU each)
 
 model:
   hidden: [64, 64]         # paper: two hidden layers of 64 tanh units (actor and critic)
@@ -65,6 +74,8 @@ loss:
   entropy_coef: 0.0        # recipe (ClipPPOLoss default 0.01); 0 also switches the MC entropy estimate off
   loss_critic_type: l2     # recipe (ClipPPOLoss default smooth_l1)
   normalize_advantage: true    # recipe
+  compile_update: true     # the same update with the loss forward + backward through torch.compile and fused Adam
+                           # (trainers/update.py; MLP actor only; ~10 s to compile once per process)
 
 checkpoint:
   every: 16                # batches between checkpoints; the envs are re-seeded and reset at these boundaries

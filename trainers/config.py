@@ -164,7 +164,9 @@ def validate_train_config(cfg: DictConfig) -> None:
         raise ConfigError(f"'logger.backend' must be csv, tensorboard or none, got {cfg.logger.backend!r}")
     import envs
     from envs.base import JacoBatchedEnv
+    from trainers.collectors import validate_collector_config
 
+    validate_collector_config(cfg)
     _check_kwargs("task.env_kwargs", cfg.task.env_kwargs, [getattr(envs, cfg.task.env_class), JacoBatchedEnv.__init__])
     _validate_controller(cfg)
     validate_tree_options(cfg)
@@ -293,14 +295,47 @@ def pin_tree_options(cfg: DictConfig) -> DictConfig:
     return pinned
 
 
+#: Config keys added after runs were first saved, with the value every run saved without them was trained with
+#: (collection in the trainer's process, the plain update, CPU).
+LEGACY_RUN_KEYS: dict[str, Any] = {
+    "collector.workers": 0,
+    "collector.backend": "local",
+    "collector.ray_address": None,
+    "collector.ray_memory_gb": 2.0,
+    "loss.compile_update": False,
+    "device": "cpu",
+}
+
+
+def pin_workers(cfg: DictConfig, workers: int) -> DictConfig:
+    """A copy of ``cfg`` with ``collector.workers`` set to the number ``workers`` (``auto`` resolved)."""
+    pinned = copy.deepcopy(cfg)
+    with open_dict(pinned):
+        pinned.collector.workers = int(workers)
+    return pinned
+
+
+def _with_legacy_keys(cfg: DictConfig) -> DictConfig:
+    missing = {key: value for key, value in LEGACY_RUN_KEYS.items() if OmegaConf.select(cfg, key, default="???") == "???"}
+    if not missing:
+        return cfg
+    upgraded = copy.deepcopy(cfg)
+    with open_dict(upgraded):
+        for key, value in missing.items():
+            OmegaConf.update(upgraded, key, value, force_add=True)
+    return upgraded
+
+
 def upgrade_run_config(cfg: DictConfig) -> DictConfig:
-    """A saved run config as it was trained, with complete tree options (:func:`complete_tree_options`).
+    """A saved run config as it was trained, with complete tree options (:func:`complete_tree_options`) and the
+    keys of :data:`LEGACY_RUN_KEYS` it lacks.
 
     No (or empty) tree options: the run predates pinning and gets :data:`LEGACY_TREE_OPTIONS`.  An option that
     ``DEFAULT_TREE_OPTIONS`` gained after the run was pinned gets ``build_rmp_vices_tree``'s own default (what
     the run was built with), not today's value: the transform merges its options over today's defaults, so a
     missing key would otherwise change the tree silently.
     """
+    cfg = _with_legacy_keys(cfg)
     field = tree_options_field(cfg)
     if field is None:
         return cfg

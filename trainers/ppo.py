@@ -31,20 +31,32 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
-from torch import Tensor
 from torchrl.collectors import Collector
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from trainers.checkpoint import LAST, load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from trainers.config import ConfigError, pin_tree_options, run_dir, total_batches, upgrade_run_config, validate_train_config
+from trainers.collectors import WorkerCollector, merge_norm_states, resolve_workers
+from trainers.config import (
+    INVERSE_DYNAMICS,
+    ConfigError,
+    controller_kind,
+    pin_tree_options,
+    pin_workers,
+    run_dir,
+    total_batches,
+    upgrade_run_config,
+    validate_train_config,
+)
 from trainers.environment import make_env, obs_norm
 from trainers.logs import make_logger, truncate_csv_logs
 from trainers.metrics import batch_metrics
 from trainers.models import build_actor, make_critic
+from trainers.update import CompiledUpdate, PlainUpdate, UpdateSettings, make_optimizer
 
 #: Config fields a resumed run may change (budget and bookkeeping); any other difference is an error.
-#: (``env.compile_tree`` changes only the speed: the compiled tree computes the eager one's values to rounding;
+#: (``env.compile_tree`` and ``loss.compile_update`` change only the speed: the compiled tree and update compute the
+#: eager ones' values to rounding; the backend runs the same workers with the same seeds (trainers/collectors.py);
 #: ``task.tree_options`` reaches the tree only through the pinned ``tree_options``, which must match.)
 RESUMABLE_CHANGES = (
     "collector.batches",
@@ -56,6 +68,10 @@ RESUMABLE_CHANGES = (
     "checkpoint.keep",
     "env.compile_tree",
     "task.tree_options",
+    "loss.compile_update",
+    "collector.backend",
+    "collector.ray_address",
+    "collector.ray_memory_gb",
 )
 #: Keys the PPO update reads from a collected batch for the MLP actor (the rest — robot state, scene — is dropped
 #: early); :func:`ppo_keys` adds the actor's and critic's other inputs (the structured actor's robot state and scene).
@@ -113,9 +129,12 @@ class PPOTrainer:
 
     def __init__(self, cfg: DictConfig, directory: str | Path | None = None) -> None:
         validate_train_config(cfg)
-        # the run records the tree it trains with (trainers/config.py, "Pinned tree options")
-        cfg = pin_tree_options(cfg)
+        # the run records the tree it trains with (trainers/config.py, "Pinned tree options") and its worker count
+        # (``auto`` resolved for this machine; a resumed run keeps its checkpoint's, see load_state_dict)
+        self._workers_auto = cfg.collector.get("workers", 0) == "auto"
+        cfg = pin_workers(pin_tree_options(cfg), resolve_workers(cfg))
         self.cfg = cfg
+        self.device = torch.device(cfg.get("device", "cpu"))
         self.dir = Path(directory) if directory is not None else run_dir(cfg)
         self.batches = total_batches(cfg)
         self.frames_per_batch = int(cfg.collector.frames_per_batch)
@@ -128,8 +147,8 @@ class PPOTrainer:
         np.random.seed(int(cfg.seed) % 2**32)  # noqa: NPY002 -- for libraries that draw from the global numpy RNG
         spec_env = make_env(cfg, num_envs=1, seed=0, episode_steps=1)  # specs only
         obs_size = spec_env.observation_spec["observation"].shape[-1]
-        self.actor = build_actor(cfg, spec_env)
-        self.critic = make_critic(obs_size, cfg.model)
+        self.actor = build_actor(cfg, spec_env).to(self.device)
+        self.critic = make_critic(obs_size, cfg.model).to(self.device)
         spec_env.close()
         self.ppo_keys = ppo_keys(self.actor, self.critic)
         self.advantage = GAE(gamma=float(cfg.loss.gamma), lmbda=float(cfg.loss.gae_lambda), value_network=self.critic, average_gae=False)
@@ -150,12 +169,24 @@ class PPOTrainer:
         # trainable parameters only: the structured actor's RMP tree holds constants as frozen parameters
         # (for the MLP actor every parameter is trainable, so the list, and the optimiser's state, are as before)
         params = [p for p in [*self.actor.parameters(), *self.critic.parameters()] if p.requires_grad]
-        # foreach: one multi-tensor kernel per Adam step instead of a loop over the ~12 parameter tensors
-        # (the CPU default is the loop); the update is the same maths
-        self.optim = torch.optim.Adam(
-            params, lr=float(cfg.optim.lr), eps=float(cfg.optim.eps), weight_decay=float(cfg.optim.weight_decay), foreach=True
+        # the compiled update where it computes the plain one's values (trainers/update.py)
+        compiled = (
+            bool(cfg.loss.get("compile_update", False)) and controller_kind(cfg) != INVERSE_DYNAMICS and float(cfg.loss.entropy_coef) == 0
         )
-        self.obs_norm_state: dict[str, Any] | None = None
+        self.optim = make_optimizer(params, float(cfg.optim.lr), float(cfg.optim.eps), float(cfg.optim.weight_decay), fused=compiled)
+        settings = UpdateSettings(
+            epochs=int(cfg.loss.ppo_epochs),
+            mini_batch_size=int(cfg.loss.mini_batch_size),
+            lr=float(cfg.optim.lr),
+            clip_epsilon=float(cfg.loss.clip_epsilon),
+            anneal_lr=bool(cfg.optim.anneal_lr),
+            anneal_clip=bool(cfg.loss.anneal_clip_epsilon),
+            max_grad_norm=None if cfg.optim.max_grad_norm is None else float(cfg.optim.max_grad_norm),
+            total_updates=self.total_updates,
+        )
+        self.updater = (CompiledUpdate if compiled else PlainUpdate)(self.loss, self.optim, self.advantage, settings)
+        self.obs_norm_state: dict[str, Any] | None = None  # the statistics evaluation uses (merged over workers)
+        self.obs_norm_workers: list[dict[str, Any]] | None = None  # per worker, for resume (workers >= 1)
         self.state = TrainState()
         self.logger = None
         self._last_reward = math.nan  # latest finished episode's return, for the progress bar
@@ -172,16 +203,21 @@ class PPOTrainer:
             "critic": self.critic.state_dict(),
             "optim": self.optim.state_dict(),
             "obs_norm": self.obs_norm_state,
+            "obs_norm_workers": self.obs_norm_workers,
             "rng": rng_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Continue from a checkpoint of a run with the same config (up to :data:`RESUMABLE_CHANGES`)."""
-        check_resumable(upgrade_run_config(OmegaConf.create(state["cfg"])), self.cfg)
+        saved = upgrade_run_config(OmegaConf.create(state["cfg"]))
+        if self._workers_auto:  # workers=auto resumes with the run's own count (its seeds depend on it)
+            self.cfg = pin_workers(self.cfg, int(saved.collector.workers))
+        check_resumable(saved, self.cfg)
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.optim.load_state_dict(state["optim"])
         self.obs_norm_state = state["obs_norm"]
+        self.obs_norm_workers = state.get("obs_norm_workers")
         self.state = TrainState(batch=int(state["batch"]), frames=int(state["frames"]), updates=int(state["updates"]))
         set_rng_state(state["rng"])
 
@@ -200,54 +236,24 @@ class PPOTrainer:
             return self.advantage(data)
 
     def update(self, data: TensorDictBase) -> dict[str, float]:
-        """``ppo_epochs`` epochs of clipped-PPO mini-batch updates on one batch ``[N, T]``; mean losses."""
-        cfg = self.cfg
+        """``ppo_epochs`` epochs of clipped-PPO mini-batch updates on one batch ``[N, T]``; mean losses
+        (trainers/update.py: the plain or the compiled implementation of the same update)."""
         data = data.select(*self.ppo_keys)
-        sums: dict[str, Tensor] = {}
-        count = 0
-        alpha = 1.0
-        # config values read once: OmegaConf access costs ~10 µs each, 640 updates per batch
-        mini, lr, clip = int(cfg.loss.mini_batch_size), float(cfg.optim.lr), float(cfg.loss.clip_epsilon)
-        anneal_lr, anneal_clip = bool(cfg.optim.anneal_lr), bool(cfg.loss.anneal_clip_epsilon)
-        max_norm = None if cfg.optim.max_grad_norm is None else float(cfg.optim.max_grad_norm)
-        params = [p for group in self.optim.param_groups for p in group["params"]]
-        for _ in range(int(cfg.loss.ppo_epochs)):
-            flat = self.compute_advantage(data).reshape(-1)
-            # shuffled mini-batches without replacement, a fresh permutation per epoch: what the recipe's
-            # TensorDictReplayBuffer + SamplerWithoutReplacement yields, without the buffer's hidden state
-            for index in torch.randperm(flat.numel()).split(mini):
-                minibatch = flat[index]
-                if anneal_lr:  # recipe: linear decay to 0 over all updates of the run
-                    alpha = 1.0 - self.state.updates / self.total_updates
-                    for group in self.optim.param_groups:
-                        group["lr"] = lr * alpha
-                if anneal_clip:
-                    self.loss.clip_epsilon.copy_(clip * alpha)
-                losses = self.loss(minibatch)
-                total = losses["loss_objective"] + losses["loss_critic"]
-                if "loss_entropy" in losses.keys():
-                    total = total + losses["loss_entropy"]
-                self.optim.zero_grad(set_to_none=True)
-                total.backward()
-                if max_norm is not None:
-                    # the optimised parameters (the structured actor's frozen tree constants have no gradient)
-                    torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
-                self.optim.step()
-                self.state.updates += 1
-                count += 1
-                for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction", "kl_approx"):
-                    if key in losses.keys():  # summed as tensors: no host sync per update
-                        value = losses[key].detach().float().mean()
-                        sums[key] = sums[key] + value if key in sums else value
-        out = {key: float(value) / count for key, value in sums.items()}
-        out["lr"] = self.optim.param_groups[0]["lr"]
-        return out
+        if data.device != self.device:
+            data = data.to(self.device)
+        losses, self.state.updates = self.updater(data, self.state.updates)
+        return losses
 
     # ---- the loop --------------------------------------------------------------------------------
     def _log(self, metrics: dict[str, float]) -> None:
         if self.logger is not None:
             for key, value in metrics.items():
                 self.logger.log_scalar(f"train/{key}", value, step=self.state.frames)
+
+    @property
+    def workers(self) -> int:
+        """Collector worker processes (``collector.workers`` resolved; 0: collection in this process)."""
+        return int(self.cfg.collector.workers)
 
     def train(self, on_batch: Callable[[int, dict[str, float]], None] | None = None) -> TrainState:
         """Run (or continue) training to ``total_batches(cfg)``; returns the counters and this process's metrics.
@@ -261,20 +267,64 @@ class PPOTrainer:
         if resumed:
             truncate_csv_logs(self.dir, self.state.frames)  # drop rows a killed run logged after the checkpoint
         else:
-            OmegaConf.save(cfg, self.dir / "config.yaml")
+            OmegaConf.save(self.cfg, self.dir / "config.yaml")
+        cfg = self.cfg
         self.logger = make_logger(cfg.logger.backend, self.dir)
         every = int(cfg.checkpoint.every)
         bar = _progress(cfg, self.batches * self.frames_per_batch, self.state.frames)
+        workers = None
+        if self.workers and self.state.batch < self.batches:
+            remaining = (self.batches - self.state.batch) * self.frames_per_batch
+            workers = WorkerCollector(cfg, self.actor, self.workers, total_frames=remaining)
         try:
             while self.state.batch < self.batches:
                 segment = self.state.batch // every
                 n = min((segment + 1) * every, self.batches) - self.state.batch
-                self._run_segment(segment, n, bar, on_batch)
+                if workers is None:
+                    self._run_segment(segment, n, bar, on_batch)
+                else:
+                    self._run_worker_segment(workers, segment, n, bar, on_batch)
                 save_checkpoint(self.state_dict(), self.dir / "checkpoints", int(cfg.checkpoint.keep))
         finally:
+            if workers is not None:
+                workers.shutdown()
             if bar is not None:
                 bar.close()
         return self.state
+
+    def _train_on(self, data: TensorDictBase, collect_s: float, bar, on_batch) -> None:
+        """Update on one collected batch, then count, log and report it."""
+        metrics = batch_metrics(data)
+        start = time.perf_counter()
+        losses = self.update(data)
+        optim_s = time.perf_counter() - start
+        self.state.batch += 1
+        self.state.frames += data.numel()
+        metrics.update(losses)
+        metrics.update(
+            collection_s=collect_s,
+            optimisation_s=optim_s,
+            collection_frames_per_s=data.numel() / max(collect_s, 1e-9),
+            frames_per_s=data.numel() / max(collect_s + optim_s, 1e-9),
+        )
+        self._log(metrics)
+        self.state.history.append(metrics)
+        self._last_reward = metrics.get("reward", self._last_reward)
+        if bar is not None:
+            bar.update(data.numel())
+            bar.set_postfix(_postfix(metrics, self._last_reward), refresh=False)
+        if on_batch is not None:
+            on_batch(self.state.batch, metrics)
+
+    def _run_worker_segment(self, workers: WorkerCollector, segment: int, n_batches: int, bar, on_batch) -> None:
+        """One checkpoint segment on the persistent workers (trainers/collectors.py: seeds, statistics)."""
+        workers.start_segment(segment, self.obs_norm_workers)
+        for _ in range(n_batches):
+            start = time.perf_counter()
+            data = workers.next_batch()
+            self._train_on(data, time.perf_counter() - start, bar, on_batch)
+        self.obs_norm_workers = workers.norm_states()
+        self.obs_norm_state = merge_norm_states(self.obs_norm_workers, float(self.cfg.obs_norm.decay))
 
     def _run_segment(self, segment: int, n_batches: int, bar, on_batch) -> None:
         cfg = self.cfg
@@ -282,37 +332,19 @@ class PPOTrainer:
         norm = obs_norm(env)
         if self.obs_norm_state is not None:
             norm.load_state_dict(self.obs_norm_state)
+        devices = {} if self.device.type == "cpu" else {"policy_device": self.device, "env_device": "cpu", "storing_device": self.device}
         collector = Collector(
             env,
             self.actor,
             frames_per_batch=self.frames_per_batch,
             total_frames=n_batches * self.frames_per_batch,
             auto_register_policy_transforms=False,
+            **devices,
         )
         try:
             start = time.perf_counter()
             for data in collector:
-                collect_s = time.perf_counter() - start
-                metrics = batch_metrics(data)
-                start = time.perf_counter()
-                losses = self.update(data)
-                optim_s = time.perf_counter() - start
-                self.state.batch += 1
-                self.state.frames += data.numel()
-                metrics.update(losses)
-                metrics.update(
-                    collection_s=collect_s,
-                    optimisation_s=optim_s,
-                    collection_frames_per_s=data.numel() / max(collect_s, 1e-9),
-                )
-                self._log(metrics)
-                self.state.history.append(metrics)
-                self._last_reward = metrics.get("reward", self._last_reward)
-                if bar is not None:
-                    bar.update(data.numel())
-                    bar.set_postfix(_postfix(metrics, self._last_reward), refresh=False)
-                if on_batch is not None:
-                    on_batch(self.state.batch, metrics)
+                self._train_on(data, time.perf_counter() - start, bar, on_batch)
                 start = time.perf_counter()
         finally:
             collector.shutdown()
