@@ -368,6 +368,10 @@ class RMPTree(nn.Module):
 
     def _run_compiled(self, q: Tensor, qd: Tensor, ctx: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
         self._cached_structure()  # build the node order outside the graph
+        # the graph is specialised to its inputs' strides: a first call on a view of the env's state buffer and later
+        # calls on fresh tensors would compile it twice (a second, ~1-3 s compilation in every collector process)
+        q, qd = q.contiguous(), qd.contiguous()
+        ctx = {key: value.contiguous() for key, value in ctx.items()}
         try:
             force, metric = self._compiled(q, qd, ctx)
         except Exception as error:  # noqa: BLE001 - any backend failure; a real input error re-raises eagerly below
