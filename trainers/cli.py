@@ -68,6 +68,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as err:
         print(f"rmp-vices {args.command}: config error: {err}", file=sys.stderr)
         return 2
+    except RuntimeError as err:
+        from trainers.ppo import NonFiniteTrainingError
+
+        if not isinstance(err, NonFiniteTrainingError):
+            raise
+        print(f"rmp-vices {args.command}: training stopped: {err}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ them :data:`LEGACY_TREE_OPTIONS`, the defaults every such run was trained with.
 from __future__ import annotations
 
 import copy
+import math
 import os
 import warnings
 from collections.abc import Mapping, Sequence
@@ -92,9 +93,11 @@ def _positive_int(cfg: DictConfig, key: str) -> int:
 
 def _positive_float(cfg: DictConfig, key: str, allow_zero: bool = False) -> float:
     value = OmegaConf.select(cfg, key)
-    if isinstance(value, bool) or not isinstance(value, int | float) or value < 0 or (value == 0 and not allow_zero):
+    # NaN compares false with everything, so finiteness is checked explicitly (optim.lr=nan would pass `value < 0`)
+    number = not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
+    if not number or value < 0 or (value == 0 and not allow_zero):
         kind = "non-negative" if allow_zero else "positive"
-        raise ConfigError(f"'{key}' must be a {kind} number, got {value!r}")
+        raise ConfigError(f"'{key}' must be a finite {kind} number, got {value!r}")
     return float(value)
 
 
@@ -149,9 +152,13 @@ def validate_train_config(cfg: DictConfig) -> None:
         _positive_float(cfg, key)
     for key in ("optim.weight_decay", "loss.critic_coef", "loss.entropy_coef"):
         _positive_float(cfg, key, allow_zero=True)
+    for key in ("model.scale_lb", "model.actor_init_gain", "model.critic_init_gain"):
+        _positive_float(cfg, key)
+    if OmegaConf.select(cfg, "collector.ray_memory_gb") is not None:
+        _positive_float(cfg, "collector.ray_memory_gb")
     for key in ("loss.gamma", "loss.gae_lambda", "obs_norm.decay"):
         value = OmegaConf.select(cfg, key)
-        if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 < value <= 1.0:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or not 0.0 < value <= 1.0:
             raise ConfigError(f"'{key}' must be in (0, 1], got {value!r}")
     if cfg.optim.max_grad_norm is not None:
         _positive_float(cfg, "optim.max_grad_norm")

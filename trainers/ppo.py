@@ -242,6 +242,7 @@ class PPOTrainer:
         if data.device != self.device:
             data = data.to(self.device)
         losses, self.state.updates = self.updater(data, self.state.updates)
+        check_finite_training(losses, [("actor", self.actor), ("critic", self.critic)], self.state.batch + 1)
         return losses
 
     # ---- the loop --------------------------------------------------------------------------------
@@ -349,6 +350,25 @@ class PPOTrainer:
         finally:
             collector.shutdown()
         self.obs_norm_state = norm.state_dict()
+
+
+class NonFiniteTrainingError(RuntimeError):
+    """A loss or a parameter became NaN or inf: training stops before the state is checkpointed."""
+
+
+def check_finite_training(losses: dict[str, float], modules: list[tuple[str, torch.nn.Module]], batch: int) -> None:
+    """Raise :class:`NonFiniteTrainingError` naming the first non-finite loss or parameter after ``batch``'s update.
+
+    Called once per batch (one host synchronisation): a run whose update diverged must not write a checkpoint that
+    evaluation and resume would then load."""
+    hint = "lower optim.lr or set optim.max_grad_norm; the last checkpoint is the state before this segment"
+    for key, value in losses.items():
+        if not math.isfinite(value):
+            raise NonFiniteTrainingError(f"batch {batch}: the PPO loss '{key}' is {value} ({hint})")
+    for owner, module in modules:
+        for name, parameter in module.named_parameters():
+            if not bool(torch.isfinite(parameter).all()):
+                raise NonFiniteTrainingError(f"batch {batch}: parameter '{owner}.{name}' has NaN or inf entries ({hint})")
 
 
 def _progress(cfg: DictConfig, total: int, initial: int):

@@ -1,0 +1,121 @@
+"""Adversarial inputs: huge but finite commands and states stay finite, bounded and in the right direction.
+
+Oracles: the cap's closed form (``q̈ = cap · f̂`` for an identity metric), the float64 solve of the same problem
+scaled into range, and the unchanged digits of ordinary solves.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from rmp_torch.resolve import resolve
+from rmp_torch.rmp_vices import build_rmp_vices_tree
+from rmp_torch.robots.jaco2 import jaco2
+from rmp_torch.scenes import random_context
+
+CAP = 1e3
+
+
+@pytest.mark.parametrize(
+    ("dtype", "magnitude"), [(torch.float32, 1e30), (torch.float32, 3e38), (torch.float64, 1e200), (torch.float64, 1e300)]
+)
+def test_a_huge_force_comes_back_as_the_capped_vector(dtype, magnitude):
+    """Before: ``q̈·q̈`` overflowed and the cap returned 0 instead of ``cap · f̂``."""
+    gen = torch.Generator().manual_seed(0)
+    direction = torch.randn(5, 7, generator=gen, dtype=torch.float64)
+    direction = direction / direction.norm(dim=-1, keepdim=True)
+    metric = torch.eye(7, dtype=dtype).expand(5, 7, 7).clone()
+    qdd = resolve(metric, (direction * magnitude).to(dtype), max_accel=CAP)
+    assert torch.isfinite(qdd).all()
+    torch.testing.assert_close(qdd.double(), CAP * direction, rtol=1e-5, atol=1e-3)
+
+
+def test_a_huge_ill_conditioned_problem_matches_float64_in_range():
+    """A non-PSD metric (the eigen fallback) with entries near float32's limit: its answer is the float64 answer of
+    the same problem divided by 1e30, capped."""
+    gen = torch.Generator().manual_seed(1)
+    a = torch.randn(4, 7, 7, generator=gen, dtype=torch.float64)
+    metric = a @ a.transpose(-1, -2)
+    metric[:, 0, 0] = -metric[:, 0, 0]  # indefinite: Cholesky fails, the eigen pseudo-inverse answers
+    force = torch.randn(4, 7, generator=gen, dtype=torch.float64)
+    want = resolve(metric, force, eps_rel=1e-9, max_accel=None)
+    want = want * torch.clamp(CAP / want.norm(dim=-1, keepdim=True), max=1.0)
+    got = resolve((metric * 1e30).float(), (force * 1e30).float(), eps_rel=1e-9, max_accel=CAP)
+    assert torch.isfinite(got).all()
+    torch.testing.assert_close(got.double(), want, rtol=2e-3, atol=1e-2)
+
+
+def test_ordinary_solves_keep_their_digits():
+    """The power-of-two scaling is exact: the same bits as the unscaled regularised solve."""
+    gen = torch.Generator().manual_seed(2)
+    a = torch.randn(8, 7, 7, generator=gen, dtype=torch.float64)
+    metric = a @ a.transpose(-1, -2) * 37.3
+    force = torch.randn(8, 7, generator=gen, dtype=torch.float64) * 0.01
+    eps = 8 * torch.finfo(torch.float64).eps * torch.diagonal(metric, dim1=-2, dim2=-1).sum(-1) / 7 + 1e-12
+    regularised = metric + eps[:, None, None] * torch.eye(7, dtype=torch.float64)
+    plain = torch.cholesky_solve(force[..., None], torch.linalg.cholesky(regularised))[..., 0]
+    assert torch.equal(resolve(metric, force, max_accel=None), plain)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_the_tree_stays_finite_and_capped_at_absurd_joint_speeds(dtype):
+    """``q̇ = 1e20`` passes the input checks (finite); before, the eigen fallback failed to converge on it."""
+    robot = jaco2()
+    tree = build_rmp_vices_tree(robot).to(dtype)
+    q, qd, ctx = random_context(robot, 6, torch.Generator().manual_seed(3), dtype=dtype)
+    qd = torch.sign(torch.randn(6, 7, generator=torch.Generator().manual_seed(4), dtype=dtype)) * 1e20
+    qdd = tree(q, qd, ctx).qdd
+    assert torch.isfinite(qdd).all()
+    assert (qdd.norm(dim=-1) <= CAP * (1 + 1e-5)).all()
+
+
+# ---- hyper-parameters that poison a run -------------------------------------------------------------
+TINY = [
+    "env.compile_tree=false",
+    "env.num_envs=2",
+    "env.episode_steps=4",
+    "env.ticks=2",
+    "collector.frames_per_batch=8",
+    "collector.batches=2",
+    "collector.workers=0",
+    "loss.mini_batch_size=4",
+    "loss.ppo_epochs=2",
+    "loss.compile_update=false",
+    "checkpoint.every=1",
+    "logger.progress=false",
+]
+
+
+@pytest.mark.parametrize(
+    "override",
+    [
+        "optim.lr=inf",
+        "optim.lr=nan",
+        "optim.max_grad_norm=nan",
+        "loss.entropy_coef=inf",
+        "loss.critic_coef=nan",
+        "optim.eps=-inf",
+        "obs_norm.decay=nan",
+        "model.scale_lb=-1",
+        "model.actor_init_gain=nan",
+    ],
+)
+def test_non_finite_hyper_parameters_are_refused_before_any_work(override, tmp_path, capsys):
+    from trainers.cli import main
+
+    assert main(["train", *TINY, override, f"run_dir={tmp_path / 'run'}"]) == 2
+    field = override.split("=")[0]
+    assert f"'{field}'" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_diverging_update_stops_without_a_checkpoint(tmp_path, capsys):
+    """A finite but absurd learning rate drives the parameters to inf/NaN: the run stops naming what went non-finite,
+    and writes no checkpoint that evaluation or resume would load."""
+    from trainers.cli import main
+
+    assert main(["train", *TINY, "optim.lr=1e30", f"run_dir={tmp_path}"]) == 3
+    err = capsys.readouterr().err
+    assert "training stopped: batch 1:" in err and ("parameter '" in err or "loss '" in err)
+    assert not list((tmp_path / "checkpoints").glob("*.pt")) if (tmp_path / "checkpoints").exists() else True
