@@ -119,3 +119,68 @@ def test_a_diverging_update_stops_without_a_checkpoint(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "training stopped: batch 1:" in err and ("parameter '" in err or "loss '" in err)
     assert not list((tmp_path / "checkpoints").glob("*.pt")) if (tmp_path / "checkpoints").exists() else True
+
+
+# ---- corrupt checkpoints ----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """2 batches, a checkpoint after each (batch_000001.pt, batch_000002.pt, last.pt)."""
+    from trainers.cli import main
+
+    root = tmp_path_factory.mktemp("ckpt")
+    assert main(["train", *TINY, f"run_dir={root / 'run'}"]) == 0
+    return root / "run"
+
+
+def _corrupt(path, kind: str) -> None:
+    if kind == "random":
+        path.write_bytes(bytes(range(256)) * 8)
+    elif kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "list":
+        torch.save([1, 2, 3], path)
+    elif kind == "truncated":
+        path.write_bytes(path.read_bytes()[:1000])
+
+
+@pytest.mark.parametrize("kind", ["random", "empty", "list", "truncated"])
+def test_a_corrupt_checkpoint_is_named(finished_run, tmp_path, kind):
+    from trainers.checkpoint import CheckpointError, load_checkpoint
+
+    bad = tmp_path / "model.pt"
+    bad.write_bytes((finished_run / "checkpoints" / "last.pt").read_bytes())
+    _corrupt(bad, kind)
+    with pytest.raises(CheckpointError, match=r"model\.pt: "):
+        load_checkpoint(bad)
+
+
+def test_resume_falls_back_to_the_newest_intact_checkpoint(finished_run, tmp_path):
+    import shutil
+
+    from trainers.config import compose_config
+    from trainers.ppo import PPOTrainer
+
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    _corrupt(run / "checkpoints" / "last.pt", "truncated")
+    (run / "checkpoints" / "batch_000003.tmp").write_bytes(b"partial")
+    trainer = PPOTrainer(compose_config("train", [*TINY, f"run_dir={run}", "collector.batches=3"]))
+    with pytest.warns(UserWarning, match=r"resuming from batch_000002\.pt: .*last\.pt"):
+        assert trainer.maybe_resume()
+    assert trainer.state.batch == 2
+    assert not list((run / "checkpoints").glob("*.tmp"))
+    for path in (run / "checkpoints").glob("*.pt"):
+        _corrupt(path, "empty")
+    from trainers.checkpoint import CheckpointError
+
+    with pytest.raises(CheckpointError, match="no intact checkpoint"):
+        PPOTrainer(compose_config("train", [*TINY, f"run_dir={run}"])).maybe_resume()
+
+
+def test_evaluate_names_a_corrupt_checkpoint(finished_run, tmp_path, capsys):
+    from trainers.cli import main
+
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x00not a checkpoint")
+    assert main(["evaluate", f"checkpoint={bad}", "episodes=1", "num_envs=1", f"out_dir={tmp_path}"]) == 2
+    assert "bad.pt" in capsys.readouterr().err

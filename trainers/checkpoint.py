@@ -18,6 +18,12 @@ import torch
 
 CHECKPOINT_VERSION = 1
 LAST = "last.pt"
+#: Entries every checkpoint holds (what resume and evaluation read).
+REQUIRED_KEYS = ("cfg", "batch", "frames", "updates", "actor", "critic", "optim", "obs_norm", "rng")
+
+
+class CheckpointError(ValueError):
+    """A file that is not a readable checkpoint of this trainer; the message names the file and what is wrong."""
 
 
 def rng_state() -> dict[str, Any]:
@@ -44,6 +50,7 @@ def save_checkpoint(state: dict[str, Any], directory: Path, keep: int) -> Path:
     directory.mkdir(parents=True, exist_ok=True)
     state = {"version": CHECKPOINT_VERSION, **state}
     path = checkpoint_path(directory, int(state["batch"]))
+    remove_partial_writes(directory)
     for target in (path, directory / LAST):
         tmp = target.with_suffix(".tmp")
         torch.save(state, tmp)
@@ -53,16 +60,41 @@ def save_checkpoint(state: dict[str, Any], directory: Path, keep: int) -> Path:
     return path
 
 
+def remove_partial_writes(directory: Path) -> list[Path]:
+    """Delete the ``*.tmp`` files a run killed while saving left in ``directory``; returns them."""
+    leftovers = sorted(Path(directory).glob("*.tmp")) if Path(directory).is_dir() else []
+    for tmp in leftovers:
+        tmp.unlink()
+    return leftovers
+
+
+def resumable_checkpoints(directory: Path) -> list[Path]:
+    """The checkpoints of a run directory's ``checkpoints/``, newest first: ``last.pt``, then the numbered ones."""
+    directory = Path(directory)
+    numbered = sorted(directory.glob("batch_*.pt"), reverse=True)
+    return [p for p in [directory / LAST, *numbered] if p.is_file()]
+
+
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """A checkpoint file, or ``{run_dir}/checkpoints/last.pt`` / ``{dir}/last.pt`` for a directory."""
     path = Path(path)
-    if path.is_dir():
+    if path.is_dir():  # a run directory or its checkpoints/
         candidates = [path / "checkpoints" / LAST, path / LAST]
         path = next((p for p in candidates if p.is_file()), candidates[0])
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
-    # our own files: they hold numpy RNG state and an OmegaConf-free config dict, not just tensors
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"{path}: the file is empty (a write that never finished?)")
+    try:
+        # our own files: they hold numpy RNG state and an OmegaConf-free config dict, not just tensors
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # noqa: BLE001 -- unpickling garbage raises anything from EOFError to OSError
+        raise CheckpointError(f"{path}: not a readable torch checkpoint ({type(err).__name__}: {err})") from err
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: holds a {type(state).__name__}, not a checkpoint dict")
     if state.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{path}: checkpoint version {state.get('version')!r}, expected {CHECKPOINT_VERSION}")
+        raise CheckpointError(f"{path}: checkpoint version {state.get('version')!r}, expected {CHECKPOINT_VERSION}")
+    missing = [key for key in REQUIRED_KEYS if key not in state]
+    if missing:
+        raise CheckpointError(f"{path}: lacks the entries {missing}")
     return state

@@ -38,6 +38,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from omegaconf import OmegaConf
 
+    from trainers.checkpoint import CheckpointError
     from trainers.config import ConfigError, compose_config, validate_train_config
 
     try:
@@ -67,6 +68,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     except ConfigError as err:
         print(f"rmp-vices {args.command}: config error: {err}", file=sys.stderr)
+        return 2
+    except CheckpointError as err:
+        print(f"rmp-vices {args.command}: checkpoint error: {err}", file=sys.stderr)
         return 2
     except RuntimeError as err:
         from trainers.ppo import NonFiniteTrainingError

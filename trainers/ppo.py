@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +36,15 @@ from torchrl.collectors import Collector
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from trainers.checkpoint import LAST, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from trainers.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    remove_partial_writes,
+    resumable_checkpoints,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
 from trainers.collectors import WorkerCollector, merge_norm_states, resolve_workers
 from trainers.config import (
     INVERSE_DYNAMICS,
@@ -222,12 +231,31 @@ class PPOTrainer:
         set_rng_state(state["rng"])
 
     def maybe_resume(self) -> bool:
-        """Load ``{dir}/checkpoints/last.pt`` according to ``cfg.resume``; True if a checkpoint was loaded."""
-        path = self.dir / "checkpoints" / LAST
-        if self.cfg.resume == "never" or (self.cfg.resume == "auto" and not path.is_file()):
+        """Load the run's newest intact checkpoint according to ``cfg.resume``; True if one was loaded.
+
+        ``last.pt`` first; if it is unreadable (truncated, overwritten), the newest numbered checkpoint that loads,
+        with a warning naming both.  ``*.tmp`` leftovers of a run killed while saving are removed."""
+        directory = self.dir / "checkpoints"
+        if self.cfg.resume == "never":
             return False
-        self.load_state_dict(load_checkpoint(path))
-        return True
+        remove_partial_writes(directory)
+        candidates = resumable_checkpoints(directory)
+        if not candidates:
+            if self.cfg.resume == "always":
+                raise FileNotFoundError(f"resume=always but there is no checkpoint in {directory}")
+            return False
+        errors: list[str] = []
+        for path in candidates:
+            try:
+                state = load_checkpoint(path)
+            except CheckpointError as err:
+                errors.append(str(err))
+                continue
+            if errors:
+                warnings.warn(f"resuming from {path.name}: {'; '.join(errors)}", stacklevel=2)
+            self.load_state_dict(state)
+            return True
+        raise CheckpointError(f"no intact checkpoint in {directory}: {'; '.join(errors)}")
 
     # ---- PPO -------------------------------------------------------------------------------------
     def compute_advantage(self, data: TensorDictBase) -> TensorDictBase:
