@@ -184,3 +184,38 @@ def test_evaluate_names_a_corrupt_checkpoint(finished_run, tmp_path, capsys):
     bad.write_bytes(b"\x00not a checkpoint")
     assert main(["evaluate", f"checkpoint={bad}", "episodes=1", "num_envs=1", f"out_dir={tmp_path}"]) == 2
     assert "bad.pt" in capsys.readouterr().err
+
+
+# ---- the evaluation cache ---------------------------------------------------------------------------
+def test_two_checkpoints_with_one_name_get_their_own_evaluations(finished_run, tmp_path):
+    """``ev/a/model.pt`` and ``ev/b/model.pt`` (different weights): each is evaluated, its cache lives in its own
+    directory, keyed on its bytes; a cache whose checkpoint changed is not reused."""
+    import shutil
+
+    from trainers.evaluate import cached_evaluate_checkpoint
+
+    a, b = tmp_path / "ev" / "a" / "model.pt", tmp_path / "ev" / "b" / "model.pt"
+    a.parent.mkdir(parents=True)
+    b.parent.mkdir(parents=True)
+    shutil.copy(finished_run / "checkpoints" / "batch_000001.pt", a)
+    shutil.copy(finished_run / "checkpoints" / "batch_000002.pt", b)
+    settings = {"episodes": 2, "episode_steps": 4, "num_envs": 2, "seed": 12345}
+    ra = cached_evaluate_checkpoint(a, **settings)
+    rb = cached_evaluate_checkpoint(b, **settings)
+    assert ra.frames == 8 and rb.frames == 16  # b's own numbers, not a's
+    assert len(list((a.parent / "evaluation").glob("result_model_*.npz"))) == 1
+    assert len(list((b.parent / "evaluation").glob("result_model_*.npz"))) == 1
+    assert not (tmp_path / "ev" / "evaluation").exists()
+    shutil.copy(b, a)  # a's file now holds b's checkpoint: its old cache must not answer
+    assert cached_evaluate_checkpoint(a, **settings).frames == 16
+
+
+def test_evaluate_accepts_a_runs_checkpoints_directory(finished_run, tmp_path, capsys):
+    import shutil
+
+    from trainers.cli import main
+
+    run = tmp_path / "run"
+    shutil.copytree(finished_run, run)
+    assert main(["evaluate", f"checkpoint={run / 'checkpoints'}", "episodes=2", "num_envs=2", "episode_steps=4"]) == 0
+    assert (run / "evaluation" / "table_i.md").is_file()

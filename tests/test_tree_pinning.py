@@ -191,7 +191,7 @@ def test_resuming_checks_the_task_tree_options_through_the_pinned_tree(runs):
 def test_the_evaluation_cache_is_keyed_by_the_tree(runs, monkeypatch):
     first = cached_evaluate_checkpoint(runs["rmp"], **EVAL)
     assert json.loads(first.tree_options) == transforms.DEFAULT_TREE_OPTIONS and first.variant == ""
-    (cache,) = (runs["rmp"] / "evaluation").glob("result_last_s5_*.npz")
+    (cache,) = (runs["rmp"] / "evaluation").glob("result_last_*_s5_*.npz")
 
     def refuse(*args, **kwargs):
         raise AssertionError("evaluated afresh")
@@ -214,7 +214,7 @@ def test_the_evaluation_cache_is_keyed_by_the_tree(runs, monkeypatch):
     # VICES: an old-format cache (no tree field) is still valid, as VICES has no tree
     monkeypatch.undo()
     cached_evaluate_checkpoint(runs["vices"], **EVAL)
-    (vices_cache,) = (runs["vices"] / "evaluation").glob("result_last_s5_*.npz")
+    (vices_cache,) = (runs["vices"] / "evaluation").glob("result_last_*_s5_*.npz")
     data = dict(np.load(vices_cache, allow_pickle=False))
     assert json.loads(str(data.pop("tree_options"))) is None
     np.savez(vices_cache, **data)

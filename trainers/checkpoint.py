@@ -75,12 +75,35 @@ def resumable_checkpoints(directory: Path) -> list[Path]:
     return [p for p in [directory / LAST, *numbered] if p.is_file()]
 
 
+def checkpoint_location(path: str | os.PathLike) -> tuple[Path, Path]:
+    """``(checkpoint file, run directory)`` of what a user names: a file, a run directory or its ``checkpoints/``.
+
+    A file inside a ``checkpoints/`` directory belongs to the run above it; any other file is a run of its own whose
+    directory is the file's (so ``ev/a/model.pt`` and ``ev/b/model.pt`` never share evaluation outputs)."""
+    path = Path(path)
+    if path.is_dir():
+        if (path / "checkpoints" / LAST).is_file() or path.name != "checkpoints":
+            return path / "checkpoints" / LAST, path
+        return path / LAST, path.parent
+    return path, path.parent.parent if path.parent.name == "checkpoints" else path.parent
+
+
+def file_digest(path: str | os.PathLike) -> str:
+    """SHA-256 of a file's bytes (hex): what an evaluation cache is keyed on."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     """A checkpoint file, or ``{run_dir}/checkpoints/last.pt`` / ``{dir}/last.pt`` for a directory."""
     path = Path(path)
     if path.is_dir():  # a run directory or its checkpoints/
-        candidates = [path / "checkpoints" / LAST, path / LAST]
-        path = next((p for p in candidates if p.is_file()), candidates[0])
+        path = checkpoint_location(path)[0]
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
     if path.stat().st_size == 0:

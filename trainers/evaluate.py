@@ -31,7 +31,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 from torchrl.envs import ExplorationType, set_exploration_type
 
-from trainers.checkpoint import LAST, load_checkpoint
+from trainers.checkpoint import LAST, checkpoint_location, file_digest, load_checkpoint
 from trainers.config import (
     LEGACY_TREE_OPTIONS,
     ConfigError,
@@ -227,7 +227,8 @@ def _tree_fields(cfg: DictConfig) -> dict[str, str]:
 
 def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps: int | None, num_envs: int, seed: int) -> EvalResult:
     """:func:`evaluate_checkpoint`, reusing ``{run}/evaluation/result_*.npz`` written by an earlier call with the
-    same settings on the same checkpoint file (not older than it), so ``--all`` does not re-run finished runs.
+    same settings on the same checkpoint bytes (its SHA-256 is in the file name and compared) by the same evaluator
+    (:data:`EVALUATOR_VERSION`), so ``--all`` does not re-run finished runs.
 
     ``num_envs`` is part of the key: episode ``k``'s scene depends on ``(seed, k)`` alone, but the outcomes
     match across ``num_envs`` only up to floating point (batched kernels, compiled per batch size, round
@@ -238,28 +239,19 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
     before they were stored holds a run evaluated with :data:`trainers.config.LEGACY_TREE_OPTIONS` (or no tree).
     """
     path = Path(path)
-    file = path / "checkpoints" / LAST if path.is_dir() else path
-    run = _run_dir_of(path)
+    file, run = checkpoint_location(path)
     tree = _tree_fields(OmegaConf.create(load_checkpoint(file)["cfg"]))  # run_tree_options upgrades old configs
-    cache = run / "evaluation" / f"result_{file.stem}_s{seed}_e{episodes}_t{episode_steps or 'cfg'}_n{num_envs}.npz"
-    if cache.exists() and cache.stat().st_mtime >= file.stat().st_mtime:
-        data = np.load(cache, allow_pickle=False)
-        if "tree_options" in data:
-            same_tree = str(data["tree_options"].item()) == tree["tree_options"]
-        else:  # written before the key existed: valid only for the trees of that time
-            same_tree = tree["tree_options"] in _TREES_BEFORE_THE_KEY
-        if same_tree:
-            meta = {k: data[k].item() for k in ("task", "controller", "seed", "frames")}
-            arrays = {k: data[k] for k in ("rewards", "lengths", "collisions", "joint_limits", "forces", "sphere_centers")}
-            return EvalResult(
-                checkpoint=str(path),
-                task=str(meta["task"]),
-                controller=str(meta["controller"]),
-                seed=int(meta["seed"]),
-                frames=int(meta["frames"]),
-                **arrays,
-                **tree,
-            )
+    digest = file_digest(file)
+    protocol = f"s{seed}_e{episodes}_t{episode_steps or 'cfg'}_n{num_envs}"
+    cache = run / "evaluation" / f"result_{file.stem}_{digest[:12]}_{protocol}.npz"
+    legacy = run / "evaluation" / f"result_{file.stem}_{protocol}.npz"
+    cached = _read_cache(cache, tree, digest=digest)
+    if cached is None and file == run / "checkpoints" / LAST and legacy.exists() and legacy.stat().st_mtime >= file.stat().st_mtime:
+        # a cache written before caches were keyed on content: trusted only for a run's own last.pt (one per run
+        # directory, so never another checkpoint's) that has not changed since
+        cached = _read_cache(legacy, tree, digest=None)
+    if cached is not None:
+        return EvalResult(checkpoint=str(path), **cached, **tree)
     result = evaluate_checkpoint(path, episodes=episodes, episode_steps=episode_steps, num_envs=num_envs, seed=seed)
     cache.parent.mkdir(parents=True, exist_ok=True)
     np.savez(
@@ -275,8 +267,37 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
         forces=result.forces,
         sphere_centers=result.sphere_centers,
         tree_options=np.array(result.tree_options),
+        checkpoint_sha256=np.array(digest),
+        evaluator_version=np.array(EVALUATOR_VERSION),
     )
     return result
+
+
+#: Bumped whenever the protocol's outcome for a given checkpoint changes (scenes, episode end, metrics): caches
+#: written by another version are not reused.
+EVALUATOR_VERSION = 2
+
+
+def _read_cache(cache: Path, tree: dict[str, str], digest: str | None) -> dict[str, Any] | None:
+    """The cached result's fields if ``cache`` exists and was written for this checkpoint's bytes (``digest``; None:
+    a legacy cache without one), tree and evaluator; else None."""
+    if not cache.exists():
+        return None
+    data = np.load(cache, allow_pickle=False)
+    if digest is not None:
+        if "checkpoint_sha256" not in data or str(data["checkpoint_sha256"].item()) != digest:
+            return None
+        if "evaluator_version" not in data or int(data["evaluator_version"].item()) != EVALUATOR_VERSION:
+            return None
+    if "tree_options" in data:
+        same_tree = str(data["tree_options"].item()) == tree["tree_options"]
+    else:  # written before the key existed: valid only for the trees of that time
+        same_tree = tree["tree_options"] in _TREES_BEFORE_THE_KEY
+    if not same_tree:
+        return None
+    arrays = {k: data[k] for k in ("rewards", "lengths", "collisions", "joint_limits", "forces", "sphere_centers")}
+    meta = {"task": str(data["task"].item()), "controller": str(data["controller"].item())}
+    return {**meta, "seed": int(data["seed"].item()), "frames": int(data["frames"].item()), **arrays}
 
 
 #: The trees a cache written before the tree options were stored can hold, in the stored (canonical, JSON) form:
@@ -444,8 +465,7 @@ def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
     else:
         checkpoint = Path(cfg.checkpoint)
         checkpoints = [checkpoint]
-        run = checkpoint if checkpoint.is_dir() else checkpoint.parent.parent
-        out_dir = Path(cfg.out_dir or run / "evaluation")
+        out_dir = Path(cfg.out_dir or checkpoint_location(checkpoint)[1] / "evaluation")
     out_dir.mkdir(parents=True, exist_ok=True)
     results = [
         cached_evaluate_checkpoint(
@@ -476,7 +496,7 @@ def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
 
 
 def _run_dir_of(checkpoint: Path) -> Path:
-    return checkpoint if checkpoint.is_dir() else checkpoint.parent.parent
+    return checkpoint_location(checkpoint)[1]
 
 
 def summary(result: EvalResult) -> str:
