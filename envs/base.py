@@ -76,6 +76,18 @@ from envs import scene
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 
+
+def _forward_mujoco_warning(message: str) -> None:
+    """MuJoCo's warnings as Python warnings: its default handler also appends them to ``MUJOCO_LOG.TXT`` in the working
+    directory of whoever runs the env.  Divergence is detected from the warning counters, which count either way."""
+    import warnings
+
+    warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+
+
+if mujoco.get_mju_user_warning() is None:  # a handler the user set stays theirs
+    mujoco.set_mju_user_warning(_forward_mujoco_warning)
+
 #: MuJoCo warnings that mean the simulation state is unusable (on the bad-state ones MuJoCo resets the
 #: data by itself; a full contact / constraint arena silently drops physics).
 DIVERGENCE_WARNINGS = (
@@ -253,6 +265,9 @@ class JacoBatchedEnv(EnvBase):
         self._make_specs()
         self._set_seed(seed)
         self._reset_envs(np.arange(num_envs))
+        # the construction's reset drew each env's first scene: seed again, so that the first reset() starts from the
+        # same scenes as ``set_seed(seed); reset()`` does
+        self._set_seed(seed)
 
     # ---- subclass hooks -------------------------------------------------------------------------
     def _build_task_scene(self, spec: mujoco.MjSpec) -> None:
@@ -543,6 +558,10 @@ class JacoBatchedEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach()
+        if not action.is_floating_point():  # an int or bool tensor is a bug upstream, never a torque
+            raise TypeError(f"'action' (joint torques, N·m) must be a floating-point tensor, got dtype {action.dtype}")
+        if tuple(action.shape) != (self.num_envs, self.robot.dof):
+            raise ValueError(f"'action' (joint torques) must have shape [{self.num_envs}, {self.robot.dof}], got {list(action.shape)}")
         torques = action.cpu().numpy().reshape(self.num_envs, -1)
         # one float64 sum is non-finite iff some torque is NaN/inf (float32 maxima cannot overflow it)
         if not math.isfinite(torques.sum(dtype=np.float64)):

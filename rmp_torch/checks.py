@@ -53,3 +53,34 @@ def require_key(context: Mapping[str, Tensor], key: str, user: str) -> Tensor:
     if key not in context:
         raise KeyError(f"{user} needs context key '{key}'; context has {sorted(context)}")
     return context[key]
+
+
+#: Value domains a map or leaf may declare for its context entries (:func:`check_domain`).
+DOMAINS = ("nonnegative", "unit_interval", "rotation", "nonzero_vectors", "positive")
+
+
+def check_domain(name: str, value: Tensor, domain: str) -> None:
+    """Raise ``ValueError`` naming ``name`` unless every entry of ``value`` lies in ``domain``:
+
+    ``nonnegative`` / ``positive`` (stiffness, radii, scales), ``unit_interval`` (masks, 0–1), ``rotation`` (``[..., 3, 3]``
+    with ``RᵀR = I`` and ``det R = +1`` to 1e-3: a goal orientation), ``nonzero_vectors`` (``[..., 3]`` rows of
+    norm > 1e-6: plane normals, which are normalised inside)."""
+    if value.numel() == 0:
+        return
+    if domain == "nonnegative":
+        bad = value < 0
+    elif domain == "positive":
+        bad = value <= 0
+    elif domain == "unit_interval":
+        bad = (value < 0) | (value > 1)
+    elif domain == "rotation":
+        eye = torch.eye(3, dtype=value.dtype, device=value.device)
+        orthogonality = (value.transpose(-1, -2) @ value - eye).abs().amax((-2, -1))
+        bad = (orthogonality > 1e-3) | (torch.linalg.det(value) <= 0)
+    elif domain == "nonzero_vectors":
+        bad = torch.linalg.vector_norm(value, dim=-1) <= 1e-6
+    else:
+        raise ValueError(f"unknown domain {domain!r} for '{name}'; one of {list(DOMAINS)}")
+    if bool(bad.any()):
+        index = tuple(int(i) for i in torch.nonzero(bad)[0])
+        raise ValueError(f"'{name}' must be {domain.replace('_', ' ')} everywhere; entry {list(index)} is not")

@@ -58,6 +58,10 @@ class Leaf(nn.Module):
     def optional_context(self) -> set[str]:
         return set()
 
+    def context_domains(self) -> dict[str, str]:
+        """Value domains of context entries (:data:`rmp_torch.checks.DOMAINS`), checked once per tree call."""
+        return {}
+
 
 def critical_damping(stiffness: Tensor, damping_ratio: float | Tensor = 1.0) -> Tensor:
     """``K_d = 2 ζ √K_p`` (unit mass); exactly 0 at ``K_p = 0``.
@@ -122,6 +126,9 @@ class _Attractor(Leaf):
     def optional_context(self) -> set[str]:
         return set() if self.metric_key is None else {self.metric_key}
 
+    def context_domains(self) -> dict[str, str]:
+        return {self.stiffness_key: "nonnegative"}
+
     def task_error(self, x: Tensor, goal: Tensor) -> Tensor:
         """``[B, 1, 3]`` error toward the goal (``goal`` with a singleton point axis)."""
         raise NotImplementedError
@@ -165,6 +172,9 @@ class OrientationAttractor(_Attractor):
 
     def task_error(self, x: Tensor, goal: Tensor) -> Tensor:
         return orientation_error(x, goal)
+
+    def context_domains(self) -> dict[str, str]:
+        return {**super().context_domains(), self.goal_key: "rotation"}
 
 
 class CollisionDamper(Leaf):
@@ -224,6 +234,9 @@ class CollisionDamper(Leaf):
 
     def optional_context(self) -> set[str]:
         return set() if self.scale_key is None else {self.scale_key}
+
+    def context_domains(self) -> dict[str, str]:
+        return {} if self.scale_key is None else {self.scale_key: "positive"}
 
     def metric_and_partials(self, x: Tensor, xd: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Bounded metric ``m_b`` and its partials ``∂m_b/∂x``, ``∂m_b/∂ẋ`` (closed form)."""

@@ -42,6 +42,10 @@ class TaskMap(nn.Module):
     def optional_context(self) -> set[str]:
         return set()
 
+    def context_domains(self) -> dict[str, str]:
+        """Value domains of context entries (:data:`rmp_torch.checks.DOMAINS`), checked once per tree call."""
+        return {}
+
 
 # ---------------------------------------------------------------------------------------------
 # joint space and generic maps
@@ -224,6 +228,9 @@ class DistanceToSpheres(TaskMap):
     def optional_context(self) -> set[str]:
         return {self.mask_key}
 
+    def context_domains(self) -> dict[str, str]:
+        return {self.radii_key: "nonnegative", self.mask_key: "unit_interval"}
+
     def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
         centers = context[self.centers_key]
         radii = context[self.radii_key]
@@ -308,6 +315,9 @@ class DistanceToPlanes(TaskMap):
 
     def optional_context(self) -> set[str]:
         return {self.mask_key, self.contact_key, self.velocity_key, self.angular_velocity_key}
+
+    def context_domains(self) -> dict[str, str]:
+        return {self.normals_key: "nonzero_vectors", self.mask_key: "unit_interval"}
 
     def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
         points = context[self.points_key]

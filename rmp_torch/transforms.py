@@ -215,7 +215,7 @@ class ControllerTransform(Transform):
             command = {key[-1]: tensordict.get(key).to(state["q"].dtype) for key in self.command_keys}
         else:
             action = _get(tensordict, self.action_key, type(self).__name__)
-            check_tensor(f"'{self.action_key}' ({self.action_label})", action, (self.action_size,))
+            check_tensor(f"'{self.action_key}' ({self.action_label})", action, (self.action_size,), state["q"].shape[:-1])
             command = self.command_from_action(action, state)
             for key in self.command_keys:
                 tensordict.set(key, command[key[-1]])

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor, nn
 
-from rmp_torch.checks import check_tensor, require_key
+from rmp_torch.checks import check_domain, check_tensor, require_key
 from rmp_torch.leaves import Leaf, LeafOutput
 from rmp_torch.maps import TaskMap
 from rmp_torch.resolve import resolve
@@ -195,6 +195,7 @@ class RMPTree(nn.Module):
         self.eps_rel, self.eps_abs, self.max_accel = eps_rel, eps_abs, max_accel
         self._names: set[str] = {"root"}
         self._structure = None
+        self._domains: dict[str, str] = {}
         self.root = Node("root", None, self)
         self._compiled = None  # torch.compile'd _assemble, see compile_core
         self._compile_kwargs: dict[str, object] = {}
@@ -234,6 +235,7 @@ class RMPTree(nn.Module):
         dominates small batches)."""
         if self._structure is None:
             self._structure = (list(self.nodes()), self.context_spec())
+            self._domains = self.context_domains()
         return self._structure
 
     def add_map(self, name: str, task_map: TaskMap) -> Node:
@@ -273,6 +275,15 @@ class RMPTree(nn.Module):
                 (optional if key in module.optional_context() else required).add(key)
         return spec, optional - required
 
+    def context_domains(self) -> dict[str, str]:
+        """Value domains the maps and leaves declare for their context entries (checked by :meth:`forward`)."""
+        modules = [n.task_map for _, n in self.nodes()] + [leaf for _, n in self.nodes() for leaf in n.leaves.values()]
+        modules += list(self.root.leaves.values())
+        domains: dict[str, str] = {}
+        for module in modules:
+            domains.update(module.context_domains())
+        return domains
+
     # ---- evaluation -----------------------------------------------------------------------
     def _prepare(
         self, q: Tensor, qd: Tensor, context: Mapping[str, Tensor] | None
@@ -298,6 +309,8 @@ class RMPTree(nn.Module):
             if isinstance(value, Tensor) and value.dtype == torch.bool:
                 value = value.to(q.dtype)
             check_tensor(key, value, trailing, batch, sizes)
+            if key in self._domains:
+                check_domain(key, value, self._domains[key])
             if value.dtype != q.dtype or value.device != q.device:
                 raise TypeError(
                     f"context '{key}' must match 'q' in dtype and device ({q.dtype}, {q.device}); got ({value.dtype}, {value.device})"
@@ -325,6 +338,9 @@ class RMPTree(nn.Module):
         """
         batch, q, qd, ctx = self._prepare(q, qd, context)
         n = self.dof
+        if q.shape[0] == 0:  # an empty batch: nothing to evaluate (several maps' reshapes need a known size)
+            zero = q.new_zeros
+            return RMPResult(qdd=zero(*batch, n), force=zero(*batch, n), metric=zero(*batch, n, n))
         if self._compiled is not None and not keep and timings is None:
             qdd, force, metric = self._run_compiled(q, qd, ctx)
             return RMPResult(qdd=qdd.reshape(*batch, n), force=force.reshape(*batch, n), metric=metric.reshape(*batch, n, n))

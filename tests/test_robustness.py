@@ -219,3 +219,106 @@ def test_evaluate_accepts_a_runs_checkpoints_directory(finished_run, tmp_path, c
     shutil.copytree(finished_run, run)
     assert main(["evaluate", f"checkpoint={run / 'checkpoints'}", "episodes=2", "num_envs=2", "episode_steps=4"]) == 0
     assert (run / "evaluation" / "table_i.md").is_file()
+
+
+def test_logs_of_a_run_killed_before_its_first_checkpoint_are_not_duplicated(tmp_path):
+    """Killed after 2 of 4 batches with no checkpoint yet, then run again from scratch: 4 rows, not 6."""
+    from trainers.config import compose_config
+    from trainers.logs import scalars_dir
+    from trainers.ppo import PPOTrainer
+
+    class Killed(Exception):
+        pass
+
+    def kill(batch: int, metrics: dict) -> None:
+        if batch == 2:
+            raise Killed
+
+    overrides = [*TINY, "collector.batches=4", "checkpoint.every=16", f"run_dir={tmp_path}"]
+    with pytest.raises(Killed):
+        PPOTrainer(compose_config("train", overrides)).train(on_batch=kill)
+    assert not (tmp_path / "checkpoints").exists()
+    PPOTrainer(compose_config("train", overrides)).train()
+    files = list((scalars_dir(tmp_path) / "train").glob("*.csv"))
+    assert files
+    for path in files:
+        steps = [int(line.split(",")[0]) for line in path.read_text().splitlines() if line]
+        assert len(steps) == len(set(steps)), path.name
+    rows = (scalars_dir(tmp_path) / "train" / "step_reward.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in rows] == [8, 16, 24, 32]
+
+
+# ---- smaller holes ------------------------------------------------------------------------------------
+def test_bad_context_values_are_named():
+    robot = jaco2()
+    tree = build_rmp_vices_tree(robot)
+    q, qd, ctx = random_context(robot, 3, torch.Generator().manual_seed(0))
+    bad = {
+        "stiffness_position": lambda v: -v,
+        "sphere_radii": lambda v: -v,
+        "goal_rotation": lambda v: 2 * v,
+        "plane_normals": lambda v: 0 * v,
+        "sphere_mask": lambda v: torch.full_like(v.float(), -1.0),
+    }
+    tree(q, qd, ctx)  # the unchanged context passes
+    for key, change in bad.items():
+        context = dict(ctx)
+        context[key] = change(context[key])
+        with pytest.raises(ValueError, match=f"'{key}'"):
+            tree(q, qd, context)
+
+
+def test_an_empty_batch_gives_empty_outputs():
+    robot = jaco2()
+    q, qd, ctx = random_context(robot, 3, torch.Generator().manual_seed(0))
+    result = build_rmp_vices_tree(robot)(q[:0], qd[:0], {k: v[:0] for k, v in ctx.items()})
+    assert result.qdd.shape == (0, 7) and result.metric.shape == (0, 7, 7)
+
+
+def test_first_reset_after_construction_is_the_seeded_one():
+    from envs import TrajFollowEnv
+
+    fresh = TrajFollowEnv(2, seed=0).reset()
+    reseeded_env = TrajFollowEnv(2, seed=5)
+    reseeded_env.set_seed(0)
+    reseeded = reseeded_env.reset()
+    assert torch.equal(fresh["observation"], reseeded["observation"])
+
+
+@pytest.mark.parametrize("dtype", [torch.bool, torch.int64])
+def test_integer_torques_are_refused(dtype):
+    from envs import TrajFollowEnv
+
+    env = TrajFollowEnv(2, seed=0)
+    td = env.reset()
+    td["action"] = torch.ones(2, 7, dtype=dtype)
+    with pytest.raises(TypeError, match="'action'"):
+        env.step(td)
+
+
+def test_an_action_with_an_extra_dimension_is_named():
+    from torchrl.envs import TransformedEnv
+
+    from envs import TrajFollowEnv
+    from rmp_torch.transforms import VICESTransform
+
+    env = TransformedEnv(TrajFollowEnv(2, seed=0), VICESTransform())
+    td = env.reset()
+    td["action"] = torch.zeros(2, 1, 12)
+    with pytest.raises(ValueError, match=r"'action'.*\[2, 12\]"):
+        env.step(td)
+
+
+def test_a_diverging_simulation_writes_no_log_file(tmp_path, monkeypatch):
+    import numpy as np
+
+    from envs import TrajFollowEnv
+
+    monkeypatch.chdir(tmp_path)
+    env = TrajFollowEnv(1, seed=0)
+    td = env.reset()
+    env.datas[0].qpos[2] = np.nan
+    td["action"] = torch.zeros(1, 7)
+    with pytest.warns(RuntimeWarning, match="MuJoCo"):
+        env.step(td)
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()

@@ -293,9 +293,10 @@ class PPOTrainer:
         cfg = self.cfg
         self.dir.mkdir(parents=True, exist_ok=True)
         resumed = self.maybe_resume()
-        if resumed:
-            truncate_csv_logs(self.dir, self.state.frames)  # drop rows a killed run logged after the checkpoint
-        else:
+        # the logs describe the parameters being trained: rows a killed run logged after its last checkpoint (all of
+        # them, when it was killed before its first) are dropped, so each step appears once
+        truncate_csv_logs(self.dir, self.state.frames)
+        if not resumed:
             OmegaConf.save(self.cfg, self.dir / "config.yaml")
         cfg = self.cfg
         self.logger = make_logger(cfg.logger.backend, self.dir)
