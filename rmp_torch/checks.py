@@ -59,12 +59,13 @@ def require_key(context: Mapping[str, Tensor], key: str, user: str) -> Tensor:
 DOMAINS = ("nonnegative", "unit_interval", "rotation", "nonzero_vectors", "positive")
 
 
-def check_domain(name: str, value: Tensor, domain: str) -> None:
+def check_domain(name: str, value: Tensor, domain: str, where: Tensor | None = None) -> None:
     """Raise ``ValueError`` naming ``name`` unless every entry of ``value`` lies in ``domain``:
 
     ``nonnegative`` / ``positive`` (stiffness, radii, scales), ``unit_interval`` (masks, 0–1), ``rotation`` (``[..., 3, 3]``
     with ``RᵀR = I`` and ``det R = +1`` to 1e-3: a goal orientation), ``nonzero_vectors`` (``[..., 3]`` rows of
-    norm > 1e-6: plane normals, which are normalised inside)."""
+    norm > 1e-6: plane normals, which are normalised inside).  ``where`` (bool, ``value``'s leading shape): only
+    those entries are checked (padding slots masked off may hold anything)."""
     if value.numel() == 0:
         return
     if domain == "nonnegative":
@@ -81,6 +82,8 @@ def check_domain(name: str, value: Tensor, domain: str) -> None:
         bad = torch.linalg.vector_norm(value, dim=-1) <= 1e-6
     else:
         raise ValueError(f"unknown domain {domain!r} for '{name}'; one of {list(DOMAINS)}")
+    if where is not None:
+        bad = bad & where.reshape(where.shape + (1,) * (bad.ndim - where.ndim)).expand_as(bad)
     if bool(bad.any()):
         index = tuple(int(i) for i in torch.nonzero(bad)[0])
         raise ValueError(f"'{name}' must be {domain.replace('_', ' ')} everywhere; entry {list(index)} is not")

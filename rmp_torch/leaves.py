@@ -58,8 +58,9 @@ class Leaf(nn.Module):
     def optional_context(self) -> set[str]:
         return set()
 
-    def context_domains(self) -> dict[str, str]:
-        """Value domains of context entries (:data:`rmp_torch.checks.DOMAINS`), checked once per tree call."""
+    def context_domains(self) -> dict[str, tuple[str, str | None]]:
+        """``key -> (domain, mask key or None)``: value domains of context entries (:data:`rmp_torch.checks.DOMAINS`),
+        checked once per tree call."""
         return {}
 
 
@@ -126,8 +127,8 @@ class _Attractor(Leaf):
     def optional_context(self) -> set[str]:
         return set() if self.metric_key is None else {self.metric_key}
 
-    def context_domains(self) -> dict[str, str]:
-        return {self.stiffness_key: "nonnegative"}
+    def context_domains(self) -> dict[str, tuple[str, str | None]]:
+        return {self.stiffness_key: ("nonnegative", None)}
 
     def task_error(self, x: Tensor, goal: Tensor) -> Tensor:
         """``[B, 1, 3]`` error toward the goal (``goal`` with a singleton point axis)."""
@@ -173,8 +174,8 @@ class OrientationAttractor(_Attractor):
     def task_error(self, x: Tensor, goal: Tensor) -> Tensor:
         return orientation_error(x, goal)
 
-    def context_domains(self) -> dict[str, str]:
-        return {**super().context_domains(), self.goal_key: "rotation"}
+    def context_domains(self) -> dict[str, tuple[str, str | None]]:
+        return {**super().context_domains(), self.goal_key: ("rotation", None)}
 
 
 class CollisionDamper(Leaf):
@@ -235,8 +236,8 @@ class CollisionDamper(Leaf):
     def optional_context(self) -> set[str]:
         return set() if self.scale_key is None else {self.scale_key}
 
-    def context_domains(self) -> dict[str, str]:
-        return {} if self.scale_key is None else {self.scale_key: "positive"}
+    def context_domains(self) -> dict[str, tuple[str, str | None]]:
+        return {} if self.scale_key is None else {self.scale_key: ("positive", None)}
 
     def metric_and_partials(self, x: Tensor, xd: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Bounded metric ``m_b`` and its partials ``∂m_b/∂x``, ``∂m_b/∂ẋ`` (closed form)."""

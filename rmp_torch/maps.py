@@ -42,8 +42,9 @@ class TaskMap(nn.Module):
     def optional_context(self) -> set[str]:
         return set()
 
-    def context_domains(self) -> dict[str, str]:
-        """Value domains of context entries (:data:`rmp_torch.checks.DOMAINS`), checked once per tree call."""
+    def context_domains(self) -> dict[str, tuple[str, str | None]]:
+        """``key -> (domain, mask key or None)``: value domains of context entries (:data:`rmp_torch.checks.DOMAINS`),
+        checked once per tree call, where the mask entry (if given and present) is on."""
         return {}
 
 
@@ -229,7 +230,7 @@ class DistanceToSpheres(TaskMap):
         return {self.mask_key}
 
     def context_domains(self) -> dict[str, str]:
-        return {self.radii_key: "nonnegative", self.mask_key: "unit_interval"}
+        return {self.radii_key: ("nonnegative", self.mask_key), self.mask_key: ("unit_interval", None)}
 
     def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
         centers = context[self.centers_key]
@@ -317,7 +318,7 @@ class DistanceToPlanes(TaskMap):
         return {self.mask_key, self.contact_key, self.velocity_key, self.angular_velocity_key}
 
     def context_domains(self) -> dict[str, str]:
-        return {self.normals_key: "nonzero_vectors", self.mask_key: "unit_interval"}
+        return {self.normals_key: ("nonzero_vectors", self.mask_key), self.mask_key: ("unit_interval", None)}
 
     def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
         points = context[self.points_key]

@@ -195,7 +195,7 @@ class RMPTree(nn.Module):
         self.eps_rel, self.eps_abs, self.max_accel = eps_rel, eps_abs, max_accel
         self._names: set[str] = {"root"}
         self._structure = None
-        self._domains: dict[str, str] = {}
+        self._domains: dict[str, tuple[str, str | None]] = {}
         self.root = Node("root", None, self)
         self._compiled = None  # torch.compile'd _assemble, see compile_core
         self._compile_kwargs: dict[str, object] = {}
@@ -275,11 +275,11 @@ class RMPTree(nn.Module):
                 (optional if key in module.optional_context() else required).add(key)
         return spec, optional - required
 
-    def context_domains(self) -> dict[str, str]:
+    def context_domains(self) -> dict[str, tuple[str, str | None]]:
         """Value domains the maps and leaves declare for their context entries (checked by :meth:`forward`)."""
         modules = [n.task_map for _, n in self.nodes()] + [leaf for _, n in self.nodes() for leaf in n.leaves.values()]
         modules += list(self.root.leaves.values())
-        domains: dict[str, str] = {}
+        domains: dict[str, tuple[str, str | None]] = {}
         for module in modules:
             domains.update(module.context_domains())
         return domains
@@ -310,7 +310,9 @@ class RMPTree(nn.Module):
                 value = value.to(q.dtype)
             check_tensor(key, value, trailing, batch, sizes)
             if key in self._domains:
-                check_domain(key, value, self._domains[key])
+                domain, mask_key = self._domains[key]
+                mask = context.get(mask_key) if mask_key is not None else None
+                check_domain(key, value, domain, None if mask is None else mask > 0)
             if value.dtype != q.dtype or value.device != q.device:
                 raise TypeError(
                     f"context '{key}' must match 'q' in dtype and device ({q.dtype}, {q.device}); got ({value.dtype}, {value.device})"
