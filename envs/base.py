@@ -241,6 +241,15 @@ class JacoBatchedEnv(EnvBase):
             raise ValueError("num_envs, substeps, max_ticks and ticks_per_agent_step must be >= 1")
         if not dtype.is_floating_point:
             raise ValueError(f"dtype must be a floating-point dtype, got {dtype}")
+        for name, value, low in (("joint_limit_margin", joint_limit_margin, 0.0), ("reset_noise", reset_noise, 0.0)):
+            if not (math.isfinite(value) and value >= low):
+                raise ValueError(f"'{name}' must be a finite number >= {low}, got {value!r}")
+        for name, value in (("max_joint_speed", max_joint_speed),):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"'{name}' must be a finite positive number, got {value!r}")
+        for name, value in (("collision_penalty", collision_penalty), ("joint_limit_penalty", joint_limit_penalty)):
+            if not math.isfinite(value):
+                raise ValueError(f"'{name}' must be finite, got {value!r}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.num_envs, self.substeps, self.max_ticks = num_envs, substeps, max_ticks
         self.ticks_per_agent_step = ticks_per_agent_step

@@ -309,15 +309,16 @@ class RMPTree(nn.Module):
             if isinstance(value, Tensor) and value.dtype == torch.bool:
                 value = value.to(q.dtype)
             check_tensor(key, value, trailing, batch, sizes)
-            if key in self._domains:
-                domain, mask_key = self._domains[key]
-                mask = context.get(mask_key) if mask_key is not None else None
-                check_domain(key, value, domain, None if mask is None else mask > 0)
             if value.dtype != q.dtype or value.device != q.device:
                 raise TypeError(
                     f"context '{key}' must match 'q' in dtype and device ({q.dtype}, {q.device}); got ({value.dtype}, {value.device})"
                 )
             flat[key] = value.reshape(b, *value.shape[len(batch) :])
+        # value domains after every shape check, so a mask that decides where a domain applies has a valid shape
+        for key, (domain, mask_key) in self._domains.items():
+            if key in flat:
+                mask = flat.get(mask_key) if mask_key is not None else None
+                check_domain(key, flat[key], domain, None if mask is None else mask > 0)
         return batch, q.reshape(b, self.dof), qd.reshape(b, self.dof), flat
 
     def forward(

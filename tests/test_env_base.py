@@ -215,7 +215,8 @@ def test_collision_flagged_penalised_terminates_and_survives_reset() -> None:
     assert nxt["safety", "max_collision_force"][0, 0] == nxt["safety", "collision_force"][0, 0]
     assert nxt["safety", "collision_count"][:, 0].tolist() == [1, 0]
     assert nxt["terminated"][:, 0].tolist() == [True, False] and nxt["done"][0, 0]
-    assert nxt["reward"][0, 0] == pytest.approx(ref["next", "reward"][0, 0].item() - 50.0, abs=1e-3)
+    # the penalty, up to the contact's own effect on the tick's tracking reward (~2e-3 for this scene)
+    assert nxt["reward"][0, 0] == pytest.approx(ref["next", "reward"][0, 0].item() - 50.0, abs=1e-2)
     # the auto-reset cleared env 0's episode counters, env 1 continues
     assert reset["safety", "collision_count"][:, 0].tolist() == [0, 0] and not reset["done"].any()
     assert reset["obstacles", "sphere_mask"][0].tolist() == [0.0, 0.0]

@@ -322,3 +322,20 @@ def test_a_diverging_simulation_writes_no_log_file(tmp_path, monkeypatch):
     with pytest.warns(RuntimeWarning, match="MuJoCo"):
         env.step(td)
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+@pytest.mark.parametrize(
+    ("override", "field"),
+    [
+        ("+controller.kwargs.tree_options.joint_limit.bogus=1", "controller.kwargs.tree_options.joint_limit.bogus"),
+        ("+controller.kwargs.tree_options.collision.cutoff=nan", "controller.kwargs.tree_options.collision.cutoff"),
+        ("+task.tree_options.damping.bogus=1", "task.tree_options.damping.bogus"),
+        ("+task.env_kwargs.reset_noise=-1", "task.env_kwargs.reset_noise"),
+        ("+task.env_kwargs.max_joint_speed=0", "task.env_kwargs.max_joint_speed"),
+    ],
+)
+def test_nested_options_are_validated_before_any_work(override, field, capsys):
+    from trainers.cli import main
+
+    assert main(["train", "--print-config", *TINY, override]) == 2
+    assert f"'{field}" in capsys.readouterr().err

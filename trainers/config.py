@@ -175,10 +175,29 @@ def validate_train_config(cfg: DictConfig) -> None:
 
     validate_collector_config(cfg)
     _check_kwargs("task.env_kwargs", cfg.task.env_kwargs, [getattr(envs, cfg.task.env_class), JacoBatchedEnv.__init__])
+    _check_env_kwargs(cfg)
     _validate_controller(cfg)
     validate_tree_options(cfg)
     if cfg.resume not in ("auto", "never", "always"):
         raise ConfigError(f"'resume' must be auto, never or always, got {cfg.resume!r}")
+
+
+def _check_env_kwargs(cfg: DictConfig) -> None:
+    """Build the task's env once (one simulation): its constructor checks each option's range, named here as
+    ``task.env_kwargs.<option>``."""
+    import envs
+
+    kwargs = OmegaConf.to_container(cfg.task.env_kwargs, resolve=True) if cfg.task.env_kwargs else {}
+    if not kwargs:
+        return
+    try:
+        env = getattr(envs, cfg.task.env_class)(1, **kwargs)
+    except (ValueError, TypeError) as err:
+        message = str(err)
+        named = next((key for key in kwargs if f"'{key}'" in message or key in message), None)
+        where = f"task.env_kwargs.{named}" if named else "task.env_kwargs"
+        raise ConfigError(f"'{where}': {message}") from err
+    env.close()
 
 
 def _validate_controller(cfg: DictConfig) -> None:
@@ -223,6 +242,7 @@ def validate_tree_options(cfg: DictConfig) -> None:
         if not isinstance(task_options, DictConfig):
             raise ConfigError(f"'task.tree_options' must be a mapping of build_rmp_vices_tree options, got {task_options!r}")
         _check_kwargs("task.tree_options", task_options, [build_rmp_vices_tree])
+        _check_nested_tree_options("task.tree_options", task_options)
     field = tree_options_field(cfg)
     options = OmegaConf.select(cfg, field) if field else None
     if options is None:
@@ -230,6 +250,36 @@ def validate_tree_options(cfg: DictConfig) -> None:
     if not isinstance(options, DictConfig):
         raise ConfigError(f"'{field}' must be a mapping of build_rmp_vices_tree options, got {options!r}")
     _check_kwargs(field, options, [build_rmp_vices_tree])
+    _check_nested_tree_options(field, options)
+
+
+def _nested_tree_targets() -> dict[str, tuple[object, tuple[str, ...]]]:
+    """``build_rmp_vices_tree`` options that are keyword arguments of a leaf: the leaf and the arguments the
+    builder sets itself."""
+    from rmp_torch.leaves import CollisionDamper, JointDamping, JointLimit
+
+    damper = (CollisionDamper.__init__, ("scale_key",))
+    return {
+        "collision": damper,
+        "sphere_collision": damper,
+        "contact_plane_collision": damper,
+        "joint_limit": (JointLimit.__init__, ("lower", "upper", "limited")),
+        "damping": (JointDamping.__init__, ()),
+    }
+
+
+def _check_nested_tree_options(field: str, options: DictConfig) -> None:
+    """Each leaf option's keys must be the leaf's arguments, and every number in it finite."""
+    for name, (target, reserved) in _nested_tree_targets().items():
+        value = options.get(name, None)
+        if value is None:
+            continue
+        if not isinstance(value, DictConfig):
+            raise ConfigError(f"'{field}.{name}' must be a mapping of {target.__qualname__.split('.')[0]} options, got {value!r}")
+        _check_kwargs(f"{field}.{name}", value, [target], extra_reserved=reserved)
+        for key, number in value.items():
+            if isinstance(number, float) and not math.isfinite(number):
+                raise ConfigError(f"'{field}.{name}.{key}' must be finite, got {number!r}")
 
 
 def _check_kwargs(field: str, kwargs: DictConfig | None, targets: Sequence[object], extra_reserved: Sequence[str] = ()) -> None:
