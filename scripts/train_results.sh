@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Training runs behind RESULTS.md (run from the repo root; sequential, one core each).
+# Training runs behind RESULTS.md (run from the repo root; sequential; one core each before collector workers, all cores since).
 #
 #   ./scripts/train_results.sh                                   # 40 batches: traj x {VICES, RMP-VICES} x seeds 0-2,
 #                                                                #   door and block x both x seed 0
@@ -43,6 +43,9 @@
 #   EXTRA='+controller.kwargs.tree_options={collision:{cutoff:0.05},contact_plane_collision:{cutoff:0.1},hand_geoms:[hand_geom],moving_planes:true}' \
 #     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_table5 TASKS=door DOOR_SEEDS="0 1 3" TRAJ_SEEDS="" ./scripts/train_results.sh
 #                                                                # ninth session: 6 door seeds each side; the table within 5 cm
+#   BATCHES=367 OUTPUT=results/b367_workers TASKS="" TRAJ_SEEDS=0 ./scripts/train_results.sh
+#                                                                # traj x both x seed 0 with 2 collector workers and the
+#                                                                #   compiled update (the trainer's defaults since then)
 #
 # RMP-VICES runs train with rmp_torch.transforms.DEFAULT_TREE_OPTIONS *of the day* and record it in their config;
 # the shipped results/b160 RMP-VICES runs used the joint-limit barrier at nu_b 2000 and the paper's sphere

@@ -1,9 +1,10 @@
 """Training checkpoints: everything an exact resume needs, written atomically.
 
 A checkpoint (``torch.save`` of a dict) holds the config, the batch index and frame / update counters,
-the actor, critic and optimiser states, the observation-normalisation statistics and the torch, numpy
-and Python RNG states.  The env's own state is *not* saved: checkpoints are taken at segment
-boundaries, where the trainer rebuilds, re-seeds and resets the envs anyway (trainers/ppo.py).
+the actor, critic and optimiser states, the observation-normalisation statistics (with collector workers: each
+worker's, ``obs_norm_workers``, and their merge, ``obs_norm``) and the torch, numpy and Python RNG states.  The
+env's own state is *not* saved: checkpoints are taken at segment boundaries, where the trainer rebuilds (or, with
+workers, re-seeds), and resets the envs anyway (trainers/ppo.py).
 """
 
 from __future__ import annotations

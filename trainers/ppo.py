@@ -16,6 +16,11 @@ uninterrupted run does — same env seed, same reset, same RNG states — so bot
 parameters (``tests/test_trainer.py``).  The price: episodes are cut at segment boundaries (bootstrapped
 by GAE, not marked done); with the defaults (64 envs, 4096 frames per batch, every 16 batches) a segment
 is 1024 agent steps per env, exactly one episode, so nothing is cut.
+
+**Collector workers.**  With ``collector.workers = K >= 1`` (the default ``auto``: one per core) the envs live in K
+TorchRL collector processes (or Ray actors) for the whole run instead; each segment re-seeds and resets them
+(``trainers/collectors.py``), so the segment contract above holds unchanged and a resumed run with the same K
+continues exactly.  The update itself is :mod:`trainers.update` (``loss.compile_update``).
 """
 
 from __future__ import annotations
