@@ -65,25 +65,34 @@ def check_domain(name: str, value: Tensor, domain: str, where: Tensor | None = N
     ``nonnegative`` / ``positive`` (stiffness, radii, scales), ``unit_interval`` (masks, 0–1), ``rotation`` (``[..., 3, 3]``
     with ``RᵀR = I`` and ``det R = +1`` to 1e-3: a goal orientation), ``nonzero_vectors`` (``[..., 3]`` rows of
     norm > 1e-6: plane normals, which are normalised inside).  ``where`` (bool, ``value``'s leading shape): only
-    those entries are checked (padding slots masked off may hold anything)."""
+    those entries are checked (padding slots masked off may hold anything).
+
+    Called every control tick: each domain is one or two reductions and one host read on the passing path; the
+    offending entry is located only when the check fails."""
     if value.numel() == 0:
         return
-    if domain == "nonnegative":
-        bad = value < 0
-    elif domain == "positive":
-        bad = value <= 0
-    elif domain == "unit_interval":
-        bad = (value < 0) | (value > 1)
-    elif domain == "rotation":
-        eye = torch.eye(3, dtype=value.dtype, device=value.device)
-        orthogonality = (value.transpose(-1, -2) @ value - eye).abs().amax((-2, -1))
-        bad = (orthogonality > 1e-3) | (torch.linalg.det(value) <= 0)
-    elif domain == "nonzero_vectors":
-        bad = torch.linalg.vector_norm(value, dim=-1) <= 1e-6
-    else:
-        raise ValueError(f"unknown domain {domain!r} for '{name}'; one of {list(DOMAINS)}")
+    bad = _domain_violations(value, domain)
     if where is not None:
         bad = bad & where.reshape(where.shape + (1,) * (bad.ndim - where.ndim)).expand_as(bad)
     if bool(bad.any()):
         index = tuple(int(i) for i in torch.nonzero(bad)[0])
         raise ValueError(f"'{name}' must be {domain.replace('_', ' ')} everywhere; entry {list(index)} is not")
+
+
+def _domain_violations(value: Tensor, domain: str) -> Tensor:
+    """Bool tensor of the entries (rows for vectors, matrices for rotations) outside ``domain``."""
+    if domain == "nonnegative":
+        return value < 0
+    if domain == "positive":
+        return value <= 0
+    if domain == "unit_interval":
+        return (value < 0) | (value > 1)
+    if domain == "rotation":
+        # columns orthonormal (the Gram matrix is I) and right-handed (c0 × c1 · c2 = det R > 0)
+        gram = value.transpose(-1, -2) @ value
+        off = (gram - torch.eye(3, dtype=value.dtype, device=value.device)).abs().amax((-2, -1))
+        det = (torch.linalg.cross(value[..., 0], value[..., 1], dim=-1) * value[..., 2]).sum(-1)
+        return (off > 1e-3) | (det <= 0)
+    if domain == "nonzero_vectors":
+        return (value * value).sum(-1) <= 1e-12
+    raise ValueError(f"unknown domain {domain!r}; one of {list(DOMAINS)}")
