@@ -74,6 +74,6 @@ def test_a_different_permutation_gives_different_parameters(batch, one_thread):
     assert max(diffs) > 1e-5
 
 
-def test_entropy_bonus_and_structured_actor_keep_the_plain_update():
+def test_an_entropy_bonus_keeps_the_plain_update():
     trainer = PPOTrainer(compose_config("train", [*BASE, "controller=vices", "loss.entropy_coef=0.01"]))
     assert type(trainer.updater) is PlainUpdate

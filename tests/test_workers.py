@@ -102,9 +102,6 @@ def test_same_seed_and_workers_give_the_same_run(worker_runs):
     assert a.workers == 2 and a.state.batch == 4
     _same_batches(a, a2)
     assert_same_training_state(a, a2)
-    # a different seed is a different run (the comparison can fail)
-    other = compose_config("train", [*TINY_WORKERS, "seed=1"])
-    assert other.seed != a.cfg.seed
 
 
 def test_ray_backend_runs_the_same_workers(worker_runs):

@@ -138,17 +138,15 @@ def merge_norm_states(states: Sequence[Mapping[str, Any]], decay: float) -> dict
         if not key.startswith("count"):
             continue
         suffix = key[len("count") :]
-        counts = torch.stack([e[key].double() for e in extras])  # [K] (one count per statistic)
+        counts = torch.stack([e[key].double() for e in extras])  # [K, *S] (one count per statistic)
         total = counts.sum(0)
         for moment in ("loc", "var"):
-            values = torch.stack([e[moment + suffix].double() for e in extras])  # [K, D]
-            counts = counts.reshape(counts.shape + (1,) * (values.ndim - counts.ndim))
-            total = counts.sum(0)
-            weights = counts / total
-            bias = 1 - decay**counts if decay < 1 else torch.ones_like(counts)
-            bias_total = 1 - decay**total if decay < 1 else torch.ones_like(total)
-            mean = (weights * values / bias).sum(0)
-            merged[moment + suffix] = (mean * bias_total).to(extras[0][moment + suffix].dtype)
+            values = torch.stack([e[moment + suffix].double() for e in extras])  # [K, *S, D]
+            c = counts.reshape(counts.shape + (1,) * (values.ndim - counts.ndim))
+            debiased = values / (1 - decay**c) if decay < 1 else values
+            mean = (c / c.sum(0) * debiased).sum(0)
+            rebias = 1 - decay ** c.sum(0) if decay < 1 else 1.0
+            merged[moment + suffix] = (mean * rebias).to(extras[0][moment + suffix].dtype)
         merged[key] = total.reshape(extras[0][key].shape).to(extras[0][key].dtype)
     return out
 
@@ -245,7 +243,7 @@ def _clone(state: Any) -> Any:
     if isinstance(state, torch.Tensor):
         return state.clone()
     if isinstance(state, Mapping):
-        return type(state)((k, _clone(v)) for k, v in state.items()) if not isinstance(state, TensorDictBase) else state.clone()
+        return type(state)((key, _clone(value)) for key, value in state.items())
     return deepcopy(state)
 
 
