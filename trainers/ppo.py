@@ -295,7 +295,6 @@ class PPOTrainer:
         ``on_batch(batch_index, metrics)`` is called after each batch's update and logging (a test uses it
         to kill a run mid-segment).
         """
-        cfg = self.cfg
         self.dir.mkdir(parents=True, exist_ok=True)
         resumed = self.maybe_resume()
         # the logs describe the parameters being trained: rows a killed run logged after its last checkpoint (all of
@@ -303,7 +302,7 @@ class PPOTrainer:
         truncate_csv_logs(self.dir, self.state.frames)
         if not resumed:
             OmegaConf.save(self.cfg, self.dir / "config.yaml")
-        cfg = self.cfg
+        cfg = self.cfg  # after the resume: workers=auto adopts the checkpoint's count
         self.logger = make_logger(cfg.logger.backend, self.dir)
         every = int(cfg.checkpoint.every)
         bar = _progress(cfg, self.batches * self.frames_per_batch, self.state.frames)
