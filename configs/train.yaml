@@ -78,8 +78,9 @@ loss:
                            # (trainers/update.py; MLP actor only; ~10 s to compile once per process)
 
 checkpoint:
-  every: 16                # batches between checkpoints; the envs are re-seeded and reset at these boundaries
-                           # (16 x 4096 / 64 envs = 1024 agent steps per env: exactly one episode, none is cut)
+  every: auto              # batches between checkpoints; the envs are re-seeded and reset at these boundaries.
+                           # auto: one episode of every env (16 x 4096 / 64 envs = 1024 agent steps: none is cut),
+                           # at most 2^18 frames (trainers/config.py checkpoint_every; ~40 s per segment on 2 cores)
   keep: 3                  # numbered checkpoints kept (plus last.pt)
 
 logger:

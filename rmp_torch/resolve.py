@@ -1,12 +1,17 @@
 """Resolve ``q̈ = M⁺ f`` at the root of an RMP tree, numerically safe.
 
 * Regularised Cholesky solve of ``(M + ε I) q̈ = f`` with ``ε = eps_rel · tr(M)/n + eps_abs``:
-  relative to the scale of ``M`` so it behaves the same for metrics of any magnitude.  The
-  default ``eps_rel`` is ``8 · machine epsilon`` of the dtype (≈1e-6 in float32, ≈2e-15 in
-  float64): large enough that Cholesky succeeds on rank-deficient ``M`` (e.g. the two
-  attractors alone have rank 6 on a 7-DOF arm), small enough that the task-space solution
-  is unchanged to the dtype's precision.  In a rank-deficient direction the solve returns the
-  damped least-squares (minimum-norm) answer, as ``M⁺`` would.
+  relative to the scale of ``M`` so it behaves the same for metrics of any magnitude, and the
+  same in every dtype.  The default ``eps_rel`` (:data:`DEFAULT_EPS_REL`, ``8 · 2⁻²³ ≈ 9.5e-7``)
+  is large enough that float32 Cholesky succeeds on rank-deficient ``M`` (e.g. the two
+  attractors alone have rank 6 on a 7-DOF arm).  It is one number for every dtype on purpose: a
+  dtype-relative ε (``8 · eps(dtype)``) made float32 and float64 solve *different* regularised
+  problems, and where a saturated leaf (``tr M ≈ 1e3–1e5``) meets the null-space metric (0.01)
+  the two answers differed by > 1 % in a third of random states.  With one ε, float64 computes
+  the float32 controller's problem to float64 precision.  Pass ``eps_rel`` explicitly for an
+  (almost) unregularised ``M⁺ f`` in float64.  In a rank-deficient direction the solve returns
+  the damped least-squares (minimum-norm) answer, as ``M⁺`` would.  ``eps_abs`` (default 0)
+  is an absolute floor; any positive value breaks the scale invariance for metrics near it.
 * Fallback: samples whose Cholesky fails (non-PSD ``M`` from a user leaf) are solved with an
   eigen-decomposition pseudo-inverse that drops eigenvalues below the same ε.
 * Cap: ``‖q̈‖ ≤ max_accel`` (rad/s², default 1000) by scaling, so a degenerate metric cannot
@@ -20,9 +25,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-
-def default_eps_rel(dtype: torch.dtype) -> float:
-    return 8.0 * torch.finfo(dtype).eps
+DEFAULT_EPS_REL = 8.0 * torch.finfo(torch.float32).eps
+"""Default relative regulariser of :func:`resolve`, the same for every dtype (module docstring)."""
 
 
 def _power_of_two_scale(x: Tensor, dims: tuple[int, ...], even: bool = False) -> Tensor:
@@ -39,7 +43,7 @@ def _power_of_two_scale(x: Tensor, dims: tuple[int, ...], even: bool = False) ->
     return torch.ldexp(torch.ones_like(peak), exponent)
 
 
-def resolve(metric: Tensor, force: Tensor, eps_rel: float | None = None, eps_abs: float = 1e-12, max_accel: float | None = 1e3) -> Tensor:
+def resolve(metric: Tensor, force: Tensor, eps_rel: float | None = None, eps_abs: float = 0.0, max_accel: float | None = 1e3) -> Tensor:
     """``q̈ [B, n]`` from the root metric ``M [B, n, n]`` and force ``f [B, n]``.
 
     The solve runs on ``M / 2^a`` and ``f / 2^b`` (powers of two near their largest entries) and scales back at the
@@ -48,7 +52,7 @@ def resolve(metric: Tensor, force: Tensor, eps_rel: float | None = None, eps_abs
     its own direction.  Entries that overflowed upstream (``±inf``) count as the dtype's largest value, NaN as 0.
     """
     n = metric.shape[-1]
-    eps_rel = default_eps_rel(metric.dtype) if eps_rel is None else eps_rel
+    eps_rel = DEFAULT_EPS_REL if eps_rel is None else eps_rel
     finite_max = torch.finfo(metric.dtype).max
     metric = torch.nan_to_num(metric, nan=0.0, posinf=finite_max, neginf=-finite_max)
     force = torch.nan_to_num(force, nan=0.0, posinf=finite_max, neginf=-finite_max)

@@ -189,7 +189,7 @@ class RMPTree(nn.Module):
         eps_rel, eps_abs, max_accel: resolve settings (:func:`rmp_torch.resolve.resolve`).
     """
 
-    def __init__(self, dof: int, eps_rel: float | None = None, eps_abs: float = 1e-12, max_accel: float | None = 1e3) -> None:
+    def __init__(self, dof: int, eps_rel: float | None = None, eps_abs: float = 0.0, max_accel: float | None = 1e3) -> None:
         super().__init__()
         self.dof = dof
         self.eps_rel, self.eps_abs, self.max_accel = eps_rel, eps_abs, max_accel

@@ -29,6 +29,9 @@ from rmp_torch.controllers import (
 from rmp_torch.robots import jaco2
 from rmp_torch.scenes import random_context, random_rotation
 
+#: a float64 regulariser at rounding level: the tree's resolve is M⁺f itself (the default ε is float32's, for every dtype)
+EXACT_EPS_REL = 8 * torch.finfo(torch.float64).eps
+
 DT = torch.float64
 ROBOT = jaco2()
 N = ROBOT.dof
@@ -230,6 +233,7 @@ def test_vices_and_rmp_task_space_identities() -> None:
     qdd_c = torch.linalg.solve(mass, (coupled.torque - bias)[..., None])[..., 0]
 
     tree = build_rmp_vices_tree(ROBOT, spheres=False, planes=False, joint_limits=False)
+    tree.eps_rel = EXACT_EPS_REL
     tree_ctx = {
         k: ctx[k] for k in ("goal_position", "goal_rotation", "stiffness_position", "stiffness_rotation", "base_position", "base_rotation")
     }

@@ -10,6 +10,9 @@ import torch
 
 from rmp_torch import CollisionDamper, DifferentiableMap, DistanceToSpheres, ImpedanceAttractor, RMPTree
 
+#: a float64 regulariser at rounding level: the tree's resolve is M⁺f itself (the default ε is float32's, for every dtype)
+EXACT_EPS_REL = 8 * torch.finfo(torch.float64).eps
+
 DT = torch.float64
 STEP, STEPS = 0.01, 200  # 2 s
 ETA, FLOOR, CAP = 10.0, 1e-3, 1e4
@@ -79,7 +82,7 @@ def _embed(q: torch.Tensor) -> torch.Tensor:
 
 def tree_with_spheres() -> RMPTree:
     """Obstacle as a context sphere on the 3-D embedding (the DistanceToSpheres path)."""
-    tree = RMPTree(2)
+    tree = RMPTree(2, eps_rel=EXACT_EPS_REL)
     point = tree.add_map("point", DifferentiableMap(_embed, 3))
     point.add_leaf("goal", ImpedanceAttractor())
     point.add_map("dist", DistanceToSpheres()).add_leaf("damper", CollisionDamper(eta=ETA, distance_floor=FLOOR, metric_cap=CAP))
@@ -89,7 +92,7 @@ def tree_with_spheres() -> RMPTree:
 def tree_with_circle(centre, radius) -> RMPTree:
     """Obstacle as a scalar DifferentiableMap ``q ↦ ‖q − c‖ − R`` (one scenario per tree)."""
     c = torch.tensor(centre, dtype=DT)
-    tree = RMPTree(2)
+    tree = RMPTree(2, eps_rel=EXACT_EPS_REL)
     tree.add_map("point", DifferentiableMap(_embed, 3)).add_leaf("goal", ImpedanceAttractor())
     circle = tree.add_map("dist", DifferentiableMap(lambda q: (torch.sqrt(((q - c) ** 2).sum()) - radius)[None], 1))
     circle.add_leaf("damper", CollisionDamper(eta=ETA, distance_floor=FLOOR, metric_cap=CAP))

@@ -52,10 +52,37 @@ def test_ordinary_solves_keep_their_digits():
     a = torch.randn(8, 7, 7, generator=gen, dtype=torch.float64)
     metric = a @ a.transpose(-1, -2) * 37.3
     force = torch.randn(8, 7, generator=gen, dtype=torch.float64) * 0.01
-    eps = 8 * torch.finfo(torch.float64).eps * torch.diagonal(metric, dim1=-2, dim2=-1).sum(-1) / 7 + 1e-12
+    eps = 8 * torch.finfo(torch.float32).eps * torch.diagonal(metric, dim1=-2, dim2=-1).sum(-1) / 7  # the default ε
     regularised = metric + eps[:, None, None] * torch.eye(7, dtype=torch.float64)
     plain = torch.cholesky_solve(force[..., None], torch.linalg.cholesky(regularised))[..., 0]
     assert torch.equal(resolve(metric, force, max_accel=None), plain)
+
+
+@pytest.mark.parametrize("options", ["paper", "default"])
+def test_float32_and_float64_trees_agree_in_task_space(options):
+    """One regulariser for every dtype: float32 solves float64's problem to float32's precision.  Before, ε was
+    ``8 eps(dtype) tr M / n`` and the two disagreed by > 1 % in a third of random states (median 1e-3)."""
+    from rmp_torch.transforms import DEFAULT_TREE_OPTIONS
+
+    robot = jaco2()
+    kwargs = DEFAULT_TREE_OPTIONS if options == "default" else {}
+    tree32, tree64 = build_rmp_vices_tree(robot, **kwargs), build_rmp_vices_tree(robot, **kwargs).double()
+    q, qd, ctx = random_context(robot, 512, torch.Generator().manual_seed(5), dtype=torch.float64)
+    with torch.no_grad():
+        r32 = tree32(q.float(), qd.float(), {k: v.float() for k, v in ctx.items()}, keep=True)
+        r64 = tree64(q, qd, ctx, keep=True)
+
+    def task_accel(result):
+        parts = [
+            torch.einsum("bmn,bn->bm", result.states[n].J.double()[:, 0], result.qdd.double()) + result.states[n].Jdqd.double()[:, 0]
+            for n in ("ee_position", "ee_rotation")
+        ]
+        return torch.cat(parts, -1)
+
+    a32, a64 = task_accel(r32), task_accel(r64)
+    rel = (a32 - a64).norm(dim=-1) / a64.norm(dim=-1)
+    assert float(rel.median()) < 1e-4, float(rel.median())
+    assert float(rel.quantile(0.9)) < 1e-3, float(rel.quantile(0.9))
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -246,6 +273,43 @@ def test_logs_of_a_run_killed_before_its_first_checkpoint_are_not_duplicated(tmp
         assert len(steps) == len(set(steps)), path.name
     rows = (scalars_dir(tmp_path) / "train" / "step_reward.csv").read_text().splitlines()
     assert [int(r.split(",")[0]) for r in rows] == [8, 16, 24, 32]
+
+
+def test_auto_checkpoint_segments_are_one_episode_and_bounded():
+    """``checkpoint.every=auto``: the batches of one episode of every env (the shipped 16), never more than
+    ``AUTO_SEGMENT_MAX_FRAMES`` frames, at least one batch; a number passes through; junk is named."""
+    from trainers.config import AUTO_SEGMENT_MAX_FRAMES, ConfigError, checkpoint_every, compose_config, validate_train_config
+
+    def every(*overrides: str) -> int:
+        return checkpoint_every(compose_config("train", ["checkpoint.every=auto", *overrides]))
+
+    assert every() == 16  # 1024 steps x 64 envs / 4096 frames
+    assert every("env.episode_steps=100") == 2  # ceil(100 x 64 / 4096): the episode fits in the segment
+    assert every("collector.frames_per_batch=131072", "loss.mini_batch_size=1024") == 1
+    frames = 16384
+    long = every("env.episode_steps=100000", f"collector.frames_per_batch={frames}", "loss.mini_batch_size=1024")
+    assert long == AUTO_SEGMENT_MAX_FRAMES // frames
+    assert checkpoint_every(compose_config("train", ["checkpoint.every=3"])) == 3
+    with pytest.raises(ConfigError, match="checkpoint.every"):
+        validate_train_config(compose_config("train", ["checkpoint.every=often"]))
+
+
+def test_auto_checkpoint_segments_are_pinned_in_the_run(tmp_path):
+    """The run's config records the resolved number; a resume with ``auto`` continues the run, one that asks for
+    other segments is refused naming the field."""
+    from omegaconf import OmegaConf
+
+    from trainers.config import ConfigError, compose_config
+    from trainers.ppo import PPOTrainer
+
+    base = [*TINY, f"run_dir={tmp_path}"]
+    PPOTrainer(compose_config("train", [*base, "collector.batches=2", "checkpoint.every=auto"])).train()
+    assert OmegaConf.load(tmp_path / "config.yaml").checkpoint.every == 1  # ceil(4 steps x 2 envs / 8 frames)
+    resumed = PPOTrainer(compose_config("train", [*base, "collector.batches=3", "checkpoint.every=auto"]))
+    resumed.train()
+    assert resumed.state.batch == 3
+    with pytest.raises(ConfigError, match="checkpoint.every"):
+        PPOTrainer(compose_config("train", [*base, "collector.batches=4", "checkpoint.every=2"])).train()
 
 
 # ---- smaller holes ------------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ from conftest import assert_same_training_state
 from tensordict import TensorDict
 
 from trainers.cli import main
-from trainers.config import CONTROLLERS, TASKS, ConfigError, compose_config, total_batches, validate_train_config
+from trainers.config import CONTROLLERS, TASKS, ConfigError, checkpoint_every, compose_config, total_batches, validate_train_config
 from trainers.environment import make_env
 from trainers.logs import read_scalar, scalars_dir
 from trainers.metrics import batch_metrics
@@ -87,7 +87,7 @@ def test_defaults_are_the_paper_and_the_recipe():
     assert (cfg.optim.lr, cfg.loss.gamma, cfg.loss.gae_lambda, cfg.loss.clip_epsilon) == (3e-4, 0.99, 0.95, 0.2)
     assert (cfg.loss.mini_batch_size, cfg.loss.ppo_epochs) == (64, 10)
     # a checkpoint segment is a whole number of episodes per env (no episode cut at the env resets)
-    steps_per_env = cfg.checkpoint.every * cfg.collector.frames_per_batch // cfg.env.num_envs
+    steps_per_env = checkpoint_every(cfg) * cfg.collector.frames_per_batch // cfg.env.num_envs
     assert steps_per_env % cfg.env.episode_steps == 0
 
 

@@ -31,6 +31,9 @@ from rmp_torch import (
 )
 from rmp_torch.robots import jaco2
 
+#: a float64 regulariser at rounding level: the tree's resolve is M⁺f itself (the default ε is float32's, for every dtype)
+EXACT_EPS_REL = 8 * torch.finfo(torch.float64).eps
+
 DT = torch.float64
 
 
@@ -431,6 +434,7 @@ def test_jaco_tree_pullback_equals_brute_force(robot, ref, options) -> None:
 # ---------------------------------------------------------------------------------------------
 def test_attractors_only_reproduce_task_accelerations(robot, ref) -> None:
     tree = build_rmp_vices_tree(robot, spheres=False, planes=False, joint_limits=False)
+    tree.eps_rel = EXACT_EPS_REL
     gen = torch.Generator().manual_seed(11)
     checked = 0
     for trial in range(12):
@@ -640,11 +644,17 @@ def test_resolve_equals_pinv_for_spd() -> None:
     gen = torch.Generator().manual_seed(0)
     metric = torch.stack([_spd(7, c, gen) for c in (1.0, 10.0, 1e3, 1e4)])
     force = torch.randn(4, 7, generator=gen, dtype=DT)
-    qdd = resolve(metric, force, max_accel=None)
+    qdd = resolve(metric, force, eps_rel=EXACT_EPS_REL, max_accel=None)
     expected = torch.from_numpy(np.stack([np.linalg.pinv(m.numpy()) @ f.numpy() for m, f in zip(metric, force, strict=True)]))
     torch.testing.assert_close(qdd, expected, rtol=1e-10, atol=1e-12)
-    # scale invariance of the relative ε: scaling M and f by 1e8 gives the same q̈
-    torch.testing.assert_close(resolve(1e8 * metric, 1e8 * force, max_accel=None), expected, rtol=1e-10, atol=1e-12)
+    # scale invariance of the relative ε: scaling M and f by 1e8 or 1e-12 gives the same q̈
+    for scale in (1e8, 1e-12):
+        torch.testing.assert_close(
+            resolve(scale * metric, scale * force, eps_rel=EXACT_EPS_REL, max_accel=None), expected, rtol=1e-10, atol=1e-12
+        )
+    # and with the default ε, too
+    default = resolve(metric, force, max_accel=None)
+    torch.testing.assert_close(resolve(1e-12 * metric, 1e-12 * force, max_accel=None), default, rtol=1e-10, atol=0)
 
 
 def test_resolve_rank_deficient_gives_min_norm_solution() -> None:
@@ -655,7 +665,7 @@ def test_resolve_rank_deficient_gives_min_norm_solution() -> None:
     qdd = resolve(metric, force, max_accel=None)
     expected = torch.linalg.pinv(metric[0], hermitian=True) @ force[0]
     # only approximately: the round-off part of f outside range(M) (~1e-16 relative) is divided by
-    # ε ≈ 2e-15 tr(M)/n, which leaves a null-space component of ~1e-4 relative here (without ε the
+    # ε ≈ 1e-6 tr(M)/n, and the regulariser damps the range by ~1e-6 relative (without ε the
     # Cholesky solve fails or returns a null-space component ~1e16 times larger)
     assert_scaled_close(qdd[0], expected, 1e-3, "min-norm")
     null = torch.linalg.eigh(metric[0]).eigenvectors[:, 0]
@@ -689,7 +699,7 @@ def test_resolve_indefinite_metric_falls_back() -> None:
     spd = _spd(4, 5.0, gen)
     metric = torch.stack([indefinite, spd])
     force = torch.randn(2, 4, generator=gen, dtype=DT)
-    qdd = resolve(metric, force, max_accel=None)
+    qdd = resolve(metric, force, eps_rel=EXACT_EPS_REL, max_accel=None)
     assert torch.isfinite(qdd).all()
     # the documented fallback: eigen pseudo-inverse over the eigenvalues above ε (here the positive ones)
     keep = evals > 0

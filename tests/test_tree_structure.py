@@ -4,9 +4,12 @@ import torch
 
 from rmp_torch import ImpedanceAttractor, JointDamping, JointSpace, RMPTree, SelectCoordinates
 
+#: a float64 regulariser at rounding level: the tree's resolve is M⁺f itself (the default ε is float32's, for every dtype)
+EXACT_EPS_REL = 8 * torch.finfo(torch.float64).eps
+
 
 def _tree() -> RMPTree:
-    tree = RMPTree(3)
+    tree = RMPTree(3, eps_rel=EXACT_EPS_REL)
     tree.add_map("xy", SelectCoordinates([0, 1])).add_leaf("damp", JointDamping(damping=2.0, weight=1.0))
     return tree
 

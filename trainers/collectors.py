@@ -267,4 +267,3 @@ def _ray_collector(cfg: DictConfig, factory, policy: torch.nn.Module, workers: i
         remote_configs=per_worker,
         collector_kwargs={"auto_register_policy_transforms": False},
     )
-

@@ -122,8 +122,10 @@ def validate_train_config(cfg: DictConfig) -> None:
         _positive_int(cfg, "torch_threads")
     for key in ("env.num_envs", "env.episode_steps", "env.ticks", "env.substeps", "collector.frames_per_batch"):
         _positive_int(cfg, key)
-    for key in ("loss.mini_batch_size", "loss.ppo_epochs", "checkpoint.every", "checkpoint.keep"):
+    for key in ("loss.mini_batch_size", "loss.ppo_epochs", "checkpoint.keep"):
         _positive_int(cfg, key)
+    if cfg.checkpoint.every != "auto":
+        _positive_int(cfg, "checkpoint.every")
     if not isinstance(cfg.env.get("compile_tree", False), bool):
         raise ConfigError(f"'env.compile_tree' must be true or false, got {cfg.env.compile_tree!r}")
     num_envs, fpb = cfg.env.num_envs, cfg.collector.frames_per_batch
@@ -137,7 +139,7 @@ def validate_train_config(cfg: DictConfig) -> None:
             raise ConfigError(f"'collector.total_frames' ({total}) must be a multiple of 'collector.frames_per_batch' ({fpb})")
     else:
         _positive_int(cfg, "collector.batches")
-    steps_per_segment = cfg.checkpoint.every * fpb // num_envs
+    steps_per_segment = checkpoint_every(cfg) * fpb // num_envs
     if steps_per_segment % cfg.env.episode_steps:
         warnings.warn(
             f"a checkpoint segment is {steps_per_segment} agent steps per env, not a multiple of 'env.episode_steps' "
@@ -362,6 +364,31 @@ LEGACY_RUN_KEYS: dict[str, Any] = {
     "loss.compile_update": False,
     "device": "cpu",
 }
+
+
+#: Longest checkpoint segment ``checkpoint.every=auto`` chooses, in agent frames (~3 minutes at the ~1,500 frames/s
+#: of two CPU cores; BENCHMARKS.md).
+AUTO_SEGMENT_MAX_FRAMES = 2**18
+
+
+def checkpoint_every(cfg: DictConfig) -> int:
+    """``checkpoint.every`` in batches, ``auto`` resolved from the config alone (so a resumed run and a rerun segment
+    their training alike): the batches of one episode of every env (no episode is cut at the resets between
+    segments), at most :data:`AUTO_SEGMENT_MAX_FRAMES` frames (a kill loses at most that much work)."""
+    every = cfg.checkpoint.every
+    if every != "auto":
+        return int(every)
+    fpb = int(cfg.collector.frames_per_batch)
+    per_episode = -(-int(cfg.env.episode_steps) * int(cfg.env.num_envs) // fpb)
+    return max(1, min(per_episode, AUTO_SEGMENT_MAX_FRAMES // fpb))
+
+
+def pin_checkpoint_every(cfg: DictConfig, every: int | None = None) -> DictConfig:
+    """A copy of ``cfg`` with ``checkpoint.every`` the number ``every`` (default :func:`checkpoint_every`)."""
+    pinned = copy.deepcopy(cfg)
+    with open_dict(pinned):
+        pinned.checkpoint.every = checkpoint_every(cfg) if every is None else int(every)
+    return pinned
 
 
 def pin_workers(cfg: DictConfig, workers: int) -> DictConfig:

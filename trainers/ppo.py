@@ -14,8 +14,11 @@ batches; a checkpoint is written at the end of every segment (model, optimiser, 
 statistics, RNG states, counters).  A resumed run starts at the next segment exactly like the
 uninterrupted run does — same env seed, same reset, same RNG states — so both end with identical
 parameters (``tests/test_trainer.py``).  The price: episodes are cut at segment boundaries (bootstrapped
-by GAE, not marked done); with the defaults (64 envs, 4096 frames per batch, every 16 batches) a segment
-is 1024 agent steps per env, exactly one episode, so nothing is cut.
+by GAE, not marked done); ``checkpoint.every=auto`` (the default) makes a segment one episode of every env
+(16 batches with 64 envs and 4096 frames per batch), so nothing is cut, and at most 2^18 frames, so a kill loses
+at most that much work.  A checkpoint inside a segment would need the envs' own state (MuJoCo data, task state,
+RNGs, the collector's carried observation) for an exact resume; checkpoints hold none, so they fall on segment
+boundaries only.
 
 **Collector workers.**  With ``collector.workers = K >= 1`` (the default ``auto``: one per core) the envs live in K
 TorchRL collector processes (or Ray actors) for the whole run instead; each segment re-seeds and resets them
@@ -55,6 +58,7 @@ from trainers.config import (
     INVERSE_DYNAMICS,
     ConfigError,
     controller_kind,
+    pin_checkpoint_every,
     pin_tree_options,
     pin_workers,
     run_dir,
@@ -146,7 +150,8 @@ class PPOTrainer:
         # the run records the tree it trains with (trainers/config.py, "Pinned tree options") and its worker count
         # (``auto`` resolved for this machine; a resumed run keeps its checkpoint's, see load_state_dict)
         self._workers_auto = cfg.collector.get("workers", 0) == "auto"
-        cfg = pin_workers(pin_tree_options(cfg), resolve_workers(cfg))
+        self._every_auto = cfg.checkpoint.every == "auto"  # likewise: a resumed run keeps its segments
+        cfg = pin_workers(pin_checkpoint_every(pin_tree_options(cfg)), resolve_workers(cfg))
         self.cfg = cfg
         self.device = torch.device(cfg.get("device", "cpu"))
         self.dir = Path(directory) if directory is not None else run_dir(cfg)
@@ -226,6 +231,8 @@ class PPOTrainer:
         saved = upgrade_run_config(OmegaConf.create(state["cfg"]))
         if self._workers_auto:  # workers=auto resumes with the run's own count (its seeds depend on it)
             self.cfg = pin_workers(self.cfg, int(saved.collector.workers))
+        if self._every_auto:
+            self.cfg = pin_checkpoint_every(self.cfg, int(saved.checkpoint.every))
         check_resumable(saved, self.cfg)
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
