@@ -27,7 +27,7 @@ import torch
 from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.robots.jaco2 import jaco2
 from rmp_torch.scenes import random_context
-from rmp_torch.transforms import DEFAULT_TREE_OPTIONS
+from rmp_torch.tree_config import DEFAULT_TREE_OPTIONS
 
 CAP = 1e3
 KINDS = ("ordinary", "beyond_limits", "fast", "obstacle_on_point", "far_goal", "all")

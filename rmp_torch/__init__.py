@@ -37,10 +37,30 @@ from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.state import TaskState
 from rmp_torch.transforms import AgentRateTransform, ControllerTransform, RMPVICESTransform, VICESTransform, controlled_env
 from rmp_torch.tree import Node, RMPResult, RMPTree, pullback
+from rmp_torch.tree_config import (
+    DEFAULT_TREE_CONFIG,
+    PAPER_TREE_CONFIG,
+    CollisionConfig,
+    CollisionOverride,
+    JointDampingConfig,
+    JointLimitConfig,
+    ResolveConfig,
+    RMPVICESTreeConfig,
+    TreeConfigError,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "DEFAULT_TREE_CONFIG",
+    "PAPER_TREE_CONFIG",
+    "CollisionConfig",
+    "CollisionOverride",
+    "JointDampingConfig",
+    "JointLimitConfig",
+    "ResolveConfig",
+    "RMPVICESTreeConfig",
+    "TreeConfigError",
     "AgentRateTransform",
     "ControllerTransform",
     "RMPVICESTransform",

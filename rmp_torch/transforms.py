@@ -76,6 +76,8 @@ from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.scenes import STIFFNESS_RANGE
 from rmp_torch.tree import RMPTree
+from rmp_torch.tree_config import DEFAULT_TREE_OPTIONS as DEFAULT_TREE_OPTIONS  # re-exported: its historic home
+from rmp_torch.tree_config import RMPVICESTreeConfig, default_tree_config
 
 #: The held command, written by a controller on the first tick of an agent step.
 GOAL_KEYS = (
@@ -299,73 +301,6 @@ class VICESTransform(ControllerTransform):
         return terms.torque
 
 
-#: Leaf settings of the default RMP-VICES tree, tuned with ``benchmarks/safety.py`` and
-#: ``benchmarks/control_rate.py`` (BENCHMARKS.md, "joint-limit leaf tuning").  The published
-#: joint-limit defaults (λ 0.01, σ 0.1, ν_d ≈ 0) barely act before the env's 0.1 rad event margin
-#: (14 of 16 joint-limit scenes still had an event).  The leaf now acts on the soft range
-#: ``[l + 0.15, u − 0.15]``; a velocity gate ``σ = 0.02`` rad/s raises its metric for slow approaches
-#: too (with σ = 0.1 slow creeps still reached the margin over 5 s: 17 of 24 scenes); ``ν_d = 20`` /s
-#: damps the joint near a limit; and a small rest metric ``λ = 0.03`` keeps the leaf out of the way
-#: elsewhere (λ = 0.1 with the same damping slowed ordinary reaches: 3.3 cm mean tracking error after
-#: 1.5 s instead of 0.4 cm).  Measured on 24 joint-limit scenes × 5 s: 0 events, 20 of 24 goals
-#: reached; free-space tracking 0.40 cm (8 goals, 1.5 s).
-#: The weak joint damping (``a = −2 q̇``, metric ``0.01 I``) is for the null space: without it the tree
-#: leaves the arm's self-motion undetermined and joints 1 and 3 spun up to ±13 rad/s in opposite
-#: directions while the EE held still (benchmarks/control_rate.py); with it the fastest joint stays
-#: near 1 rad/s.  VICES's null-space posture term does the same job there.
-#: The barrier ``ν_b = 6000`` /s² (``JointLimit(nu_b=)``, 0 inside the soft range) is for *persistent*
-#: torques the tree does not model: trained door policies (655 k frames, ν_b = 0) pushed the wrist
-#: (joint 6) through the damping-only leaf at ~0.1 rad/s while the hand worked the handle, 82 of 100
-#: evaluation episodes ending in a joint-limit event.  A policy trained with ν_b = 2000 still had 16
-#: (the wrist knocked past the soft limit at 0.2–0.5 rad/s by the handle contact); the same policy with
-#: ν_b = 6000 had 1, at equal reward.  In ``benchmarks/safety.py`` ν_b 2000 and 6000 both took the
-#: joint-limit events 4 → 0 with collisions (5), targets reached (200) and clipping (none) unchanged;
-#: ν_b 100 was too weak.  ``√6000 ≈ 77`` rad/s keeps ``ω·dt ≈ 0.8`` at the 10 ms control period, and the
-#: soft range's ν_d = 20 damps it.  RESULTS.md and BENCHMARKS.md, "joint-limit barrier".
-#: The sphere dampers get a rest-metric floor and RMPflow's repulsion (``sphere_collision``: v₀ 0.02 m/s,
-#: α 2 m/s², ℓ 2 cm, cut off at 10 cm; :class:`rmp_torch.leaves.CollisionDamper`), beyond the paper's eq. 6,
-#: whose metric vanishes once an approach stops, so trained policies pulling toward a goal behind an
-#: evaluation sphere crept into it.  Under the same trained 655 k policies (100 evaluation episodes;
-#: RESULTS.md) it took door collisions 26 → 15 (joint-limit events 16 → 0, reward 3140 → 4245) and
-#: trajectory-following collisions 30 → 5 (reward 9858 → 11462); in ``benchmarks/safety.py`` collisions
-#: stayed at 5 and targets reached rose 200 → 230 (the arm slides around a sphere instead of stalling).
-#: Training envs have no spheres (as in the paper), so this changes deployment only.
-#: Planes (floor, table, door panel) keep the paper's damper, measured against the alternatives (sixth session,
-#: RESULTS.md "The plane dampers' range").  Eq. 6's metric has no range, so every control point moving towards the
-#: table or the door brakes the arm at any distance: a scripted door pull through this tree opens the door to
-#: 0.03 rad (VICES 1.06) and a scripted push moves the block 2.1 cm (VICES 9.0; ``tests/test_door_through_tree.py``).
-#: Cut off at 5 cm (``collision={"cutoff": 0.05}``) the scripted plans succeed, but door policies *trained* with
-#: the cutoff collided in 44 and 14 of 100 evaluation episodes (seeds 0, 1; 1.5 M frames; the wrist on the table in
-#: every collision diagnosed) against 3 and 12 with this tree; a rest metric and repulsion inside the 5 cm
-#: (``rest_speed=0.005, repulsion=1.0, length=0.01``) still gave 55 (seed 1, mostly the wrist on the table), against
-#: VICES's 21–33.  A damper that starts at 5 cm is late for a fast approach: alone, ``a = −η ẋ`` brakes 0.5 m/s
-#: to rest over ``ẋ/η`` = 5 cm.  So the range stays the paper's until the hand, which may touch the door, is
-#: guarded apart from the arm.
-#: The seventh session added that (``hand_geoms``, ``contact_plane_collision``; both off here): with the hand free
-#: of the door plane and all planes within 10 cm the scripted pull succeeds (1.14 rad), but the 4 door policies
-#: trained so had 8 / 69 / 13 / 63 collisions in 100 evaluation episodes (the wrist on the table, and the arm on
-#: the handle's grip bar, which no plane models), and 2 of 4 never took off (RESULTS.md, "The hand at the door").
-#: With the table's damper apart (within 20 cm) and the door plane within 10 cm, seed 3 earned 13500 reward with 19
-#: collisions (the wrist on the panel) and 0 joint-limit events, and seed 2 never took off.
-#: The eighth session added ``moving_planes`` (off here): the door panel swings into the wrist as it opens, which a
-#: static plane's damper cannot see.  With it the split tree trained door seed 0 to 12555 reward, 3 collisions and
-#: 1 joint-limit event, and 2 of its 4 seeds never took off (RESULTS.md, "The door moves").  It is not in this dict
-#: (the shipped default-tree door runs were trained without it, and Table I labels every tree by its difference from this
-#: dict; for traj and block, whose planes are static, it changes nothing).
-#: The ninth session gave the door task these options of its own (``task.tree_options`` in configs/task/door.yaml:
-#: the split tree with moving planes), which the trainer puts between this dict and a controller's options; over
-#: 6 door seeds each side RMP-VICES then had +11 % reward, −70 % collisions and −90 % joint-limit events against
-#: VICES (RESULTS.md).  This dict stays the tree of the tasks whose planes stay still and are never touched.
-#: Runs record the resolved options in their config (``trainers.config.pin_tree_options``), so
-#: changing this dict does not change how an existing checkpoint evaluates.
-DEFAULT_TREE_OPTIONS: dict = {
-    "joint_limit": {"margin": 0.15, "lam": 0.03, "sigma": 0.02, "nu_d": 20.0, "nu_b": 6000.0},
-    "joint_damping": True,
-    "damping": {"damping": 2.0, "weight": 0.01},
-    "sphere_collision": {"rest_speed": 0.02, "repulsion": 2.0, "length": 0.02, "cutoff": 0.1},
-}
-
-
 class RMPVICESTransform(ControllerTransform):
     """RMP-VICES (paper §III): the RMP tree's ``q̈`` as torques ``τ = M q̈ + b``.
 
@@ -381,7 +316,8 @@ class RMPVICESTransform(ControllerTransform):
         tree: an RMP tree with the context keys of :func:`rmp_torch.build_rmp_vices_tree`
             (default: that tree with :data:`DEFAULT_TREE_OPTIONS`, and ``learned_metric=learn_metric``).
             With ``learn_metric`` a given tree must read the metric keys (``learned_metric=True``).
-        tree_options: keyword arguments for :func:`build_rmp_vices_tree` when ``tree`` is ``None``.
+        tree_options: when ``tree`` is ``None``, the tree's :class:`rmp_torch.tree_config.RMPVICESTreeConfig`, or an
+            option dict applied over :data:`DEFAULT_TREE_OPTIONS` per top-level option.
         learn_metric: take the metric parameters as part of the action (default ``False``: 12-D action).
         metric_scales: ``(diagonal, off-diagonal, collision)`` bounds of :mod:`rmp_torch.metric`.
         compile_tree: evaluate the tree through ``torch.compile`` (:meth:`RMPTree.compile_core`; ~2× faster
@@ -395,7 +331,7 @@ class RMPVICESTransform(ControllerTransform):
         robot: SerialRobot | None = None,
         *,
         tree: RMPTree | None = None,
-        tree_options: dict | None = None,
+        tree_options: RMPVICESTreeConfig | dict | None = None,
         learn_metric: bool = False,
         metric_scales: tuple[float, float, float] = (DIAGONAL_SCALE, OFF_DIAGONAL_SCALE, COLLISION_SCALE),
         compile_tree: bool = False,
@@ -408,10 +344,10 @@ class RMPVICESTransform(ControllerTransform):
             self.action_size = VICES_ACTION_SIZE + METRIC_ACTION_SIZE
             self.command_keys = GOAL_KEYS + METRIC_KEYS
         if tree is None:
-            options = {**DEFAULT_TREE_OPTIONS, **(tree_options or {})}
+            config = default_tree_config(tree_options)
             if self.learn_metric:
-                options["learned_metric"] = True
-            tree = build_rmp_vices_tree(self.robot, **options)
+                config = config.replace(learned_metric=True)
+            tree = build_rmp_vices_tree(self.robot, config)
         if self.learn_metric and not {METRIC_POSITION_KEY, METRIC_ROTATION_KEY, COLLISION_SCALE_KEY} <= set(tree.context_spec()[0]):
             # the tree would silently ignore the metric part of the action
             raise ValueError("RMPVICESTransform(learn_metric=True) needs a tree built with build_rmp_vices_tree(..., learned_metric=True)")

@@ -18,6 +18,7 @@ import pytest
 from omegaconf import OmegaConf
 
 import rmp_torch.transforms as transforms
+import rmp_torch.tree_config as tree_config
 from rmp_torch.leaves import CollisionDamper, JointLimit
 from trainers import evaluate as evaluate_module
 from trainers.checkpoint import load_checkpoint
@@ -70,16 +71,16 @@ def _joint_limit_nu_b(state: dict) -> float:
 
 
 def _changed_defaults(nu_b: float) -> dict:
-    options = copy.deepcopy(transforms.DEFAULT_TREE_OPTIONS)
+    options = copy.deepcopy(tree_config.DEFAULT_TREE_OPTIONS)
     options["joint_limit"]["nu_b"] = nu_b
     return options
 
 
 def test_a_new_run_records_the_resolved_tree(runs):
     state = load_checkpoint(runs["rmp"])
-    assert state["cfg"]["controller"]["kwargs"]["tree_options"] == resolved_tree_options(None) == transforms.DEFAULT_TREE_OPTIONS
+    assert state["cfg"]["controller"]["kwargs"]["tree_options"] == resolved_tree_options(None) == tree_config.DEFAULT_TREE_OPTIONS
     saved = OmegaConf.load(runs["rmp"] / "config.yaml")
-    assert OmegaConf.to_container(saved.controller.kwargs.tree_options) == transforms.DEFAULT_TREE_OPTIONS
+    assert OmegaConf.to_container(saved.controller.kwargs.tree_options) == tree_config.DEFAULT_TREE_OPTIONS
     # VICES has no tree: nothing is added to its config
     assert "tree_options" not in load_checkpoint(runs["vices"])["cfg"]["controller"]["kwargs"]
 
@@ -87,7 +88,7 @@ def test_a_new_run_records_the_resolved_tree(runs):
 def test_a_user_option_is_pinned_over_the_defaults():
     cfg = compose_config("train", [*TINY, "controller=rmp_vices", "+controller.kwargs.tree_options={joint_damping:false}"])
     pinned = PPOTrainer(cfg).cfg.controller.kwargs.tree_options
-    assert OmegaConf.to_container(pinned) == {**transforms.DEFAULT_TREE_OPTIONS, "joint_damping": False}
+    assert OmegaConf.to_container(pinned) == {**tree_config.DEFAULT_TREE_OPTIONS, "joint_damping": False}
     assert "tree_options" not in cfg.controller.kwargs or cfg.controller.kwargs.tree_options == {"joint_damping": False}  # not mutated
 
 
@@ -112,7 +113,7 @@ def test_the_door_task_options_sit_between_the_defaults_and_the_controllers():
     task = OmegaConf.to_container(door.task.tree_options)
     assert task and task.get("moving_planes") is True and task.get("hand_geoms")
     pinned = OmegaConf.to_container(PPOTrainer(door).cfg.controller.kwargs.tree_options)
-    assert pinned == {**transforms.DEFAULT_TREE_OPTIONS, **task}
+    assert pinned == {**tree_config.DEFAULT_TREE_OPTIONS, **task}
     leaves, moving = _door_leaves(door)
     assert "contact_plane_damper" in leaves and moving == [True, True]
     # the controller's option wins over the task's, per top-level key
@@ -120,23 +121,23 @@ def test_the_door_task_options_sit_between_the_defaults_and_the_controllers():
         "train", [*TINY, "task=door", "controller=rmp_vices", "+controller.kwargs.tree_options={moving_planes:false}"]
     )
     assert OmegaConf.to_container(PPOTrainer(override).cfg.controller.kwargs.tree_options) == {
-        **transforms.DEFAULT_TREE_OPTIONS,
+        **tree_config.DEFAULT_TREE_OPTIONS,
         **task,
         "moving_planes": False,
     }
     assert _door_leaves(override)[1] == [False, False]
     # the other tasks keep the defaults
     traj = compose_config("train", [*TINY, "task=traj", "controller=rmp_vices"])
-    assert OmegaConf.to_container(PPOTrainer(traj).cfg.controller.kwargs.tree_options) == transforms.DEFAULT_TREE_OPTIONS
+    assert OmegaConf.to_container(PPOTrainer(traj).cfg.controller.kwargs.tree_options) == tree_config.DEFAULT_TREE_OPTIONS
     with pytest.raises(ConfigError, match=r"'task.tree_options.bogus'"):
         validate_train_config(compose_config("train", [*TINY, "task=door", "controller=vices", "+task.tree_options.bogus=1"]))
 
 
 def test_a_checkpoint_evaluates_with_its_own_tree_after_the_defaults_change(runs, monkeypatch):
     state = load_checkpoint(runs["rmp"])
-    trained = float(transforms.DEFAULT_TREE_OPTIONS["joint_limit"]["nu_b"])
+    trained = float(tree_config.DEFAULT_TREE_OPTIONS["joint_limit"]["nu_b"])
     assert _joint_limit_nu_b(state) == trained
-    monkeypatch.setattr(transforms, "DEFAULT_TREE_OPTIONS", _changed_defaults(7.0))
+    monkeypatch.setattr(tree_config, "DEFAULT_TREE_OPTIONS", _changed_defaults(7.0))
     assert _joint_limit_nu_b(state) == trained  # pinned: the new default is not used
     # a run saved before pinning (no tree options) builds the tree of that time, not today's default
     legacy = copy.deepcopy(state)
@@ -152,7 +153,7 @@ def test_an_option_the_defaults_gain_later_does_not_reach_an_older_pinned_run(ru
     state = load_checkpoint(runs["rmp"])
     older = copy.deepcopy(state)
     older["cfg"]["controller"]["kwargs"]["tree_options"].pop("sphere_collision")
-    monkeypatch.setattr(transforms, "DEFAULT_TREE_OPTIONS", {**transforms.DEFAULT_TREE_OPTIONS, "sphere_collision": {"repulsion": 9.0}})
+    monkeypatch.setattr(tree_config, "DEFAULT_TREE_OPTIONS", {**tree_config.DEFAULT_TREE_OPTIONS, "sphere_collision": {"repulsion": 9.0}})
     for checkpoint, repulsion in (
         (older, 0.0),
         (state, float(state["cfg"]["controller"]["kwargs"]["tree_options"]["sphere_collision"]["repulsion"])),
@@ -169,7 +170,7 @@ def test_an_option_the_defaults_gain_later_does_not_reach_an_older_pinned_run(ru
 
 def test_resuming_after_the_defaults_change_names_the_tree_options(runs, monkeypatch):
     cfg = compose_config("train", [*TINY, f"run_dir={runs['rmp']}"])
-    monkeypatch.setattr(transforms, "DEFAULT_TREE_OPTIONS", _changed_defaults(7.0))
+    monkeypatch.setattr(tree_config, "DEFAULT_TREE_OPTIONS", _changed_defaults(7.0))
     with pytest.raises(ConfigError, match=r"controller\.kwargs\.tree_options\.joint_limit\.nu_b"):
         PPOTrainer(cfg).maybe_resume()
 
@@ -190,7 +191,7 @@ def test_resuming_checks_the_task_tree_options_through_the_pinned_tree(runs):
 
 def test_the_evaluation_cache_is_keyed_by_the_tree(runs, monkeypatch):
     first = cached_evaluate_checkpoint(runs["rmp"], **EVAL)
-    assert json.loads(first.tree_options) == transforms.DEFAULT_TREE_OPTIONS and first.variant == ""
+    assert json.loads(first.tree_options) == tree_config.DEFAULT_TREE_OPTIONS and first.variant == ""
     (cache,) = (runs["rmp"] / "evaluation").glob("result_last_*_s5_*.npz")
 
     def refuse(*args, **kwargs):
@@ -260,7 +261,7 @@ def test_bad_tree_options_name_the_field(overrides, field):
 
 def test_a_policy_deploys_under_another_tree_and_the_result_names_it(runs):
     state = load_checkpoint(runs["rmp"])
-    joint_limit = {**transforms.DEFAULT_TREE_OPTIONS["joint_limit"], "nu_b": 7.0}
+    joint_limit = {**tree_config.DEFAULT_TREE_OPTIONS["joint_limit"], "nu_b": 7.0}
     deployed = with_deployed_tree(state, {"joint_limit": joint_limit})
     assert _joint_limit_nu_b(deployed) == 7.0  # the env that runs has the deployed leaf
     kept = deployed["cfg"]["controller"]["kwargs"]["tree_options"]

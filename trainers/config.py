@@ -28,6 +28,8 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from rmp_torch.tree_config import PAPER_TREE_OPTIONS, RMPVICESTreeConfig, TreeConfigError
+
 CONFIG_DIR = Path(os.environ.get("RMP_VICES_CONFIG_DIR", Path(__file__).resolve().parents[1] / "configs"))
 #: The tasks and controllers a config may name (the config groups' files must match).
 TASKS = ("traj", "door", "block")
@@ -234,54 +236,23 @@ def _validate_controller(cfg: DictConfig) -> None:
 
 
 def validate_tree_options(cfg: DictConfig) -> None:
-    """The tree options (``task.tree_options`` and :func:`tree_options_field`), if given, must be
-    ``build_rmp_vices_tree`` options.  The task's are checked for every controller, so a typo there surfaces in a
-    VICES run too."""
-    from rmp_torch.rmp_vices import build_rmp_vices_tree
-
-    task_options = cfg.task.get("tree_options", None)
-    if task_options is not None:
-        if not isinstance(task_options, DictConfig):
-            raise ConfigError(f"'task.tree_options' must be a mapping of build_rmp_vices_tree options, got {task_options!r}")
-        _check_kwargs("task.tree_options", task_options, [build_rmp_vices_tree])
-        _check_nested_tree_options("task.tree_options", task_options)
+    """The tree options (``task.tree_options`` and :func:`tree_options_field`), if given, must make a
+    :class:`rmp_torch.tree_config.RMPVICESTreeConfig` (keys, types, finite numbers in range).  The task's are checked
+    for every controller, so a typo there surfaces in a VICES run too."""
+    fields = ["task.tree_options"]
     field = tree_options_field(cfg)
-    options = OmegaConf.select(cfg, field) if field else None
-    if options is None:
-        return
-    if not isinstance(options, DictConfig):
-        raise ConfigError(f"'{field}' must be a mapping of build_rmp_vices_tree options, got {options!r}")
-    _check_kwargs(field, options, [build_rmp_vices_tree])
-    _check_nested_tree_options(field, options)
-
-
-def _nested_tree_targets() -> dict[str, tuple[object, tuple[str, ...]]]:
-    """``build_rmp_vices_tree`` options that are keyword arguments of a leaf: the leaf and the arguments the
-    builder sets itself."""
-    from rmp_torch.leaves import CollisionDamper, JointDamping, JointLimit
-
-    damper = (CollisionDamper.__init__, ("scale_key",))
-    return {
-        "collision": damper,
-        "sphere_collision": damper,
-        "contact_plane_collision": damper,
-        "joint_limit": (JointLimit.__init__, ("lower", "upper", "limited")),
-        "damping": (JointDamping.__init__, ()),
-    }
-
-
-def _check_nested_tree_options(field: str, options: DictConfig) -> None:
-    """Each leaf option's keys must be the leaf's arguments, and every number in it finite."""
-    for name, (target, reserved) in _nested_tree_targets().items():
-        value = options.get(name, None)
-        if value is None:
+    if field:
+        fields.append(field)
+    for name in fields:
+        options = OmegaConf.select(cfg, name)
+        if options is None:
             continue
-        if not isinstance(value, DictConfig):
-            raise ConfigError(f"'{field}.{name}' must be a mapping of {target.__qualname__.split('.')[0]} options, got {value!r}")
-        _check_kwargs(f"{field}.{name}", value, [target], extra_reserved=reserved)
-        for key, number in value.items():
-            if isinstance(number, float) and not math.isfinite(number):
-                raise ConfigError(f"'{field}.{name}.{key}' must be finite, got {number!r}")
+        if not isinstance(options, DictConfig):
+            raise ConfigError(f"'{name}' must be a mapping of tree options (rmp_torch.RMPVICESTreeConfig), got {options!r}")
+        try:
+            RMPVICESTreeConfig.from_dict(OmegaConf.to_container(options, resolve=True))
+        except TreeConfigError as error:
+            raise ConfigError(f"'{name}.{error.field}' {error.problem}") from error
 
 
 def _check_kwargs(field: str, kwargs: DictConfig | None, targets: Sequence[object], extra_reserved: Sequence[str] = ()) -> None:
@@ -326,7 +297,7 @@ def tree_options_field(cfg: DictConfig) -> str | None:
 def resolved_tree_options(given: Mapping[str, Any] | None, task: Mapping[str, Any] | None = None) -> dict:
     """``given`` over the task's options ``task`` over ``DEFAULT_TREE_OPTIONS`` (per top-level option, as the transform
     and the structured actor merge)."""
-    from rmp_torch.transforms import DEFAULT_TREE_OPTIONS
+    from rmp_torch.tree_config import DEFAULT_TREE_OPTIONS
 
     return copy.deepcopy({**DEFAULT_TREE_OPTIONS, **dict(task or {}), **dict(given or {})})
 
@@ -437,7 +408,7 @@ def upgrade_run_config(cfg: DictConfig) -> DictConfig:
 def complete_tree_options(options: Mapping[str, Any]) -> dict:
     """``options`` with every key of today's ``DEFAULT_TREE_OPTIONS`` it lacks set to ``build_rmp_vices_tree``'s
     default for it (the value a run pinned without that key was built with)."""
-    from rmp_torch.transforms import DEFAULT_TREE_OPTIONS
+    from rmp_torch.tree_config import DEFAULT_TREE_OPTIONS
 
     build = _build_defaults()
     return copy.deepcopy({**{key: build[key] for key in DEFAULT_TREE_OPTIONS if key not in options}, **dict(options)})
@@ -450,12 +421,7 @@ def canonical_tree_options(options: Mapping[str, Any]) -> dict:
 
 
 def _build_defaults() -> dict[str, Any]:
-    import inspect
-
-    from rmp_torch.rmp_vices import build_rmp_vices_tree
-
-    parameters = inspect.signature(build_rmp_vices_tree).parameters.values()
-    return {p.name: p.default for p in parameters if p.default is not p.empty}
+    return dict(PAPER_TREE_OPTIONS)
 
 
 def run_tree_options(cfg: DictConfig) -> dict | None:
@@ -471,7 +437,7 @@ def tree_variant(options: Mapping[str, Any] | None) -> str:
     do not (or there is no tree).  Table I keeps runs with different trees apart under this label."""
     if options is None:
         return ""
-    from rmp_torch.transforms import DEFAULT_TREE_OPTIONS
+    from rmp_torch.tree_config import DEFAULT_TREE_OPTIONS
 
     # an option that is not a mapping on both sides (missing, or None) is one entry ("sphere_collision=None"),
     # not one per sub-key

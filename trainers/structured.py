@@ -60,13 +60,13 @@ from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.scenes import STIFFNESS_RANGE
 from rmp_torch.transforms import (
-    DEFAULT_TREE_OPTIONS,
     HELD_ACCELERATION_KEY,
     OBSTACLE_KEYS,
     OPTIONAL_OBSTACLE_KEYS,
     VICES_ACTION_SIZE,
     ControllerTransform,
 )
+from rmp_torch.tree_config import RMPVICESTreeConfig, default_tree_config
 
 #: State entries the policy reads (besides ``"observation"``): robot state and scene, as the env writes them.
 POLICY_ROBOT_KEYS = ("q", "qd", "ee_position", "ee_rotation", "base_position", "base_rotation")
@@ -205,7 +205,7 @@ class StructuredRMPPolicy(nn.Module):
         noise: str = "isotropic",
         metric_scale: float = 1.0,
         scale_lb: float = 1e-4,
-        tree_options: dict | None = None,
+        tree_options: RMPVICESTreeConfig | dict | None = None,
         metric_scales: tuple[float, float, float] = (DIAGONAL_SCALE, OFF_DIAGONAL_SCALE, COLLISION_SCALE),
         position_scale: float = POSITION_SCALE,
         rotation_scale: float = ROTATION_SCALE,
@@ -229,7 +229,7 @@ class StructuredRMPPolicy(nn.Module):
         nn.init.zeros_(self.metric_head.weight)  # metrics start exactly at the paper's
         nn.init.zeros_(self.metric_head.bias)
         self.std = AddStateIndependentNormalScale(self.robot.dof, scale_mapping=f"biased_softplus_{float(init_std)}", scale_lb=scale_lb)
-        self.tree = build_rmp_vices_tree(self.robot, **{**DEFAULT_TREE_OPTIONS, **(tree_options or {}), "learned_metric": True})
+        self.tree = build_rmp_vices_tree(self.robot, default_tree_config(tree_options).replace(learned_metric=True))
         self.metric_scales = tuple(float(v) for v in metric_scales)
         self.position_scale, self.rotation_scale, self.stiffness_range = position_scale, rotation_scale, stiffness_range
 
