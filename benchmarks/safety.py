@@ -18,7 +18,10 @@ controllers):
 Collisions and joint-limit events end an episode (the env defaults, as in the paper), so each scene
 counts at most one of each.  ``nan_count`` counts non-finite entries in torques and outputs.
 
-    python benchmarks/safety.py [--quick] [--scenes 100] [--steps 100] [--png docs/safety_paths.png]
+    python benchmarks/safety.py [--quick] [--scenes 100] [--steps 100] [--out DIR | --png PATH]
+
+No figure is written unless asked: ``--out DIR`` writes ``DIR/safety_paths.png``, ``--png PATH`` that file.
+The README's picture: ``python benchmarks/safety.py --sets reach_through --scenes 12 --steps 100 --out docs``.
 
 Last line: JSON with ``collision_reduction`` and ``joint_limit_reduction`` (1 − RMP-VICES count /
 VICES count, summed over all sets), ``nan_count`` and per-set counts.
@@ -320,9 +323,11 @@ def main() -> None:
     parser.add_argument("--sets", default=",".join(SETS))
     parser.add_argument("--seed", type=int, default=2026)
     parser.add_argument("--period", type=int, default=10, choices=(2, 4, 10), help="control period, ms (default: the env's 10 ms)")
-    parser.add_argument("--png", default="docs/safety_paths.png", help="EE-path picture ('' to skip)")
+    parser.add_argument("--out", default="", help="write the EE-path picture to DIR/safety_paths.png (default: no picture)")
+    parser.add_argument("--png", default="", help="write the EE-path picture to this file (overrides --out; default: none)")
     parser.add_argument("--tree-options", default="", help="JSON: RMP-VICES tree options over the defaults")
     args = parser.parse_args()
+    png = args.png or (os.path.join(args.out, "safety_paths.png") if args.out else "")
     tree_options = json.loads(args.tree_options) if args.tree_options else None
     if args.quick:
         args.scenes, args.steps = 12, 30
@@ -335,7 +340,7 @@ def main() -> None:
         results[name] = {}
         for controller in CONTROLLERS:
             scene_set = make_set(name, args.scenes, args.seed + 101 * k, args.steps, args.period)
-            record = name == "reach_through" and bool(args.png)
+            record = name == "reach_through" and bool(png)
             res = run_set(scene_set, controller, args.steps, args.stiffness, record_path=record, tree_options=tree_options)
             if record:
                 paths[controller] = res["path"]
@@ -353,8 +358,8 @@ def main() -> None:
         row = int(contrast[0]) if len(contrast) else 0
         contacts = {k: paths[k + "_contacts"][row] if paths[k + "_collided"][row] else [] for k in ("vices", "rmp_vices")}
         agent_dt = picture_set.env.ticks_per_agent_step * picture_set.env.substeps * float(picture_set.env.model.opt.timestep)
-        plot_paths({k: paths[k][:, row] for k in ("vices", "rmp_vices")}, picture_set, row, args.png, contacts, agent_dt)
-        print(f"wrote {args.png} (reach-through scene {row})")
+        plot_paths({k: paths[k][:, row] for k in ("vices", "rmp_vices")}, picture_set, row, png, contacts, agent_dt)
+        print(f"wrote {png} (reach-through scene {row})")
 
     def total(controller: str, key: str) -> int:
         return sum(results[name][controller][key] for name in sets)
