@@ -1,4 +1,4 @@
-"""A structured PPO actor with the RMP tree inside it, so PPO's gradient reaches the learned metrics (issue 6 §2).
+"""A structured PPO actor with the RMP tree inside it, so PPO's gradient reaches the learned metrics.
 
 Why: collectors run under ``torch.no_grad()`` and PPO only re-scores the stored action (shared/FACTS.md),
 so a metric computed inside an env transform (``RMPVICESTransform(learn_metric=True)``) is learned only

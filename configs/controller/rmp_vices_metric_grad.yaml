@@ -1,4 +1,4 @@
-# RMP-VICES with the metrics learned from PPO's gradient (issue 6 §2/§3, RMP²-style; trainers/structured.py).
+# RMP-VICES with the metrics learned from PPO's gradient (RMP²-style; trainers/structured.py).
 # The RMP tree moves from the env into the actor: the 2 x 64 tanh trunk (model.*) outputs the 12-D VICES command
 # and the 13 metric parameters (neutral at 0: the paper's identity metrics), the tree inside the policy resolves
 # them with the raw robot state and scene into the mean joint acceleration q̈, and the agent samples q̈ from a
