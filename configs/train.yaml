@@ -6,7 +6,7 @@
 # torchrl/trainers/agents/config_mujoco.yaml, ppo_mujoco.py and utils_mujoco.py), except where the
 # RMP-VICES paper (Shaw et al., §IV) fixes a value: 2 x 64 tanh layers, 1024 agent steps per episode,
 # 4096 frames per batch, 367 batches (1.6 M frames).  ClipPPOLoss's library defaults differ from the
-# recipe (entropy 0.01 vs 0, critic 1.0 vs 0.25, smooth_l1 vs l2; shared/FACTS.md): the recipe's
+# recipe (entropy 0.01 vs 0, critic 1.0 vs 0.25, smooth_l1 vs l2; docs/modelling.md, Tool notes): the recipe's
 # values are stated explicitly below and passed explicitly by trainers/ppo.py.
 defaults:
   - task: traj

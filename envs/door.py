@@ -31,7 +31,7 @@ on a pedestal; the floor is the plane ``z = 0``)::
   at its tip; both 1.2 cm in radius. The Jaco hand (a capsule of radius 4.5 cm pointing down at
   the home posture) hooks it by dropping into the 14.8 cm gap between grip and panel and pulling,
   or pushes the stem sideways towards the hinge.
-* Hinge ``door_hinge``: range ``0 … π/2`` rad, damping 10 N·m·s/rad (VICES, shared/FACTS.md),
+* Hinge ``door_hinge``: range ``0 … π/2`` rad, damping 10 N·m·s/rad (VICES, docs/modelling.md, Tasks),
   friction loss 1 N·m (so the door stays where it is left), armature 0.01 kg·m², no spring: the
   closed door rests on its lower limit.
 * Two obstacle slots (mocap bodies carrying a 5 cm sphere each) are parked at ``z = -10`` when
@@ -292,7 +292,7 @@ def door_planes(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray,
 
 @dataclass(frozen=True)
 class DoorReward:
-    """Door reward terms (VICES door task, shared/FACTS.md), per control tick.
+    """Door reward terms (VICES door task, docs/modelling.md, Tasks), per control tick.
 
     ``r = reach · (1 − tanh(reach_scale · d)) + progress · clip(θ / θ_open, 0, 1) − speed · |θ̇|
     + success · [θ ≥ θ_open and |θ̇| < still_speed]``

@@ -10,7 +10,7 @@ Observation ``[N, 29]`` (world frame): end-effector position (3, m), orientation
 w x y z), linear velocity (3, m/s), angular velocity (3, rad/s), the via points (4 × 3, m) and
 their visited flags (4, 0/1).
 
-Reward, **per control tick** (VICES values, shared/FACTS.md), with ``T = ticks_per_agent_step``
+Reward, **per control tick** (VICES values, docs/modelling.md, Tasks), with ``T = ticks_per_agent_step``
 (25 at 500 Hz control and a 20 Hz policy):
 
 * ``+100`` in the tick where the end effector comes within 5 cm of the current via point, which

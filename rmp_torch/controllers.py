@@ -1,4 +1,4 @@
-"""Torque controllers on top of the agent's VICES-style action (MATH.md §5–6).
+"""Torque controllers on top of the agent's VICES-style action (docs/maths.md §5–6).
 
 * :func:`scale_vices_action` — the 12-dim action in ``[−1, 1]`` → :class:`VICESCommand`;
 * :func:`goal_from_command` — the goal pose held for one agent step: ``x_g = x + Δp``,
@@ -20,7 +20,7 @@ What VICES does in task space (the identity ``tests/test_controllers.py`` checks
 So robosuite's default (``uncouple_pos_ori=True``) reproduces ``F`` and ``Mr`` only up to the
 position–orientation coupling blocks of ``A``, and neither form compensates ``J̇q̇``.  With
 ``uncouple_pos_ori=False`` (one 6×6 ``Λ = A⁺``, robosuite's other option) ``J q̈ = w`` exactly.
-The attractor-only RMP-VICES tree instead gives ``J q̈ + J̇q̇ = w`` (MATH.md §4): the two agree in
+The attractor-only RMP-VICES tree instead gives ``J q̈ + J̇q̇ = w`` (docs/maths.md §4): the two agree in
 ``J q̈`` up to ``−J̇q̇`` and the coupling terms, and differ in the null space.
 """
 
@@ -40,11 +40,11 @@ from rmp_torch.scenes import STIFFNESS_RANGE
 from rmp_torch.tree import RMPTree
 from rmp_torch.vec import axis_angle_to_matrix
 
-#: Action bounds per agent step (VICES; shared/FACTS.md): Δp ±0.05 m, Δr ±0.2 rad.
+#: Action bounds per agent step (VICES; docs/modelling.md, VICES): Δp ±0.05 m, Δr ±0.2 rad.
 POSITION_SCALE = 0.05
 ROTATION_SCALE = 0.2
 #: Eigenvalues (= singular values, the matrices are PSD) of ``J M⁻¹ Jᵀ`` below this are dropped
-#: in the pseudo-inverses (VICES code, shared/FACTS.md).  Absolute, in the units of ``J M⁻¹ Jᵀ``.
+#: in the pseudo-inverses (VICES code, docs/modelling.md, VICES).  Absolute, in the units of ``J M⁻¹ Jᵀ``.
 SINGULAR_CUTOFF = 2.5e-4
 #: Null-space posture gain ``k_n`` (1/s²); damping ``2√k_n`` (robosuite, VICES).
 NULL_STIFFNESS = 10.0
@@ -216,7 +216,7 @@ def vices_terms(
     cutoff: float = SINGULAR_CUTOFF,
     uncouple_pos_ori: bool = True,
 ) -> VICESTerms:
-    """The unclipped VICES torque and its parts (MATH.md §5; arguments as :func:`vices_torques`)."""
+    """The unclipped VICES torque and its parts (docs/maths.md §5; arguments as :func:`vices_torques`)."""
     n = q.shape[-1]
     batch = tuple(q.shape[:-1])
     check_tensor("q", q, (n,))
@@ -294,7 +294,7 @@ def vices_torques(
     cutoff: float = SINGULAR_CUTOFF,
     uncouple_pos_ori: bool = True,
 ) -> tuple[Tensor, Tensor]:
-    """VICES joint torques (MATH.md §5), clipped to the actuator limits.
+    """VICES joint torques (docs/maths.md §5), clipped to the actuator limits.
 
     ``F = K_p (x_g − x) − K_d v``, ``Mr = K_ori e_r(R, R_g) − K_d^ori ω`` (``K_d = 2ζ√K_p``),
     ``Λ_pos = (J_p M⁻¹ J_pᵀ)⁺``, ``Λ_ori = (J_ω M⁻¹ J_ωᵀ)⁺`` (:func:`psd_pinv`, cut-off 2.5e-4),
@@ -444,7 +444,7 @@ def rmp_vices_torques(
     context: Mapping[str, Tensor],
     torque_limits: Tensor | None,
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """RMP-VICES torques: ``q̈`` from ``tree`` then ``τ = M q̈ + b`` clipped (MATH.md §1, "Torque").
+    """RMP-VICES torques: ``q̈`` from ``tree`` then ``τ = M q̈ + b`` clipped (docs/maths.md §1, "Torque").
 
     Args:
         tree: e.g. :func:`rmp_torch.build_rmp_vices_tree`. q, qd: ``[*B, n]``.

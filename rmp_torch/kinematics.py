@@ -1,10 +1,10 @@
-"""Batched serial-chain kinematics from one pytorch-kinematics FK pass (MATH.md §2).
+"""Batched serial-chain kinematics from one pytorch-kinematics FK pass (docs/maths.md §2).
 
 pytorch-kinematics gives every link frame in the MJCF's world frame; we place the robot base at
 a (possibly batched) world pose, then derive — analytically, from the joint axes ``z_j`` and
 origins ``o_j`` — the position/angular Jacobians and the curvature terms ``J̇q̇`` of any points
 on the links.  Analytic Jacobians are used instead of forward-mode AD because they cost a few
-cross products per point and compile well (FACTS.md: nested ``jvp`` under ``torch.compile``
+cross products per point and compile well (docs/modelling.md, Tool notes: nested ``jvp`` under ``torch.compile``
 segfaulted on torch 2.13 CPU); ``benchmarks/kinematics.py`` measures the two.
 
 Notation (all world frame, ``[B]`` batch, ``n`` joints, link ``k`` is moved by joints ``0..k``):

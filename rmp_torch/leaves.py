@@ -1,4 +1,4 @@
-"""Leaf policies of the RMP tree (MATH.md §4).
+"""Leaf policies of the RMP tree (docs/maths.md §4).
 
 A leaf is an ``nn.Module`` ``forward(state, context) -> LeafOutput`` on a :class:`TaskState`
 bank ``[B, K, m]``.  It returns the desired acceleration ``a [B, K, m]`` and the metric, either
@@ -6,7 +6,7 @@ diagonal ``[B, K, m]`` (banks of scalar leaves, identity metrics) or full ``[B, 
 leaf with GDS curvature terms also returns its natural-form force ``f [B, K, m]`` (then
 ``f ≠ M a`` in general; the tree pulls back ``f``).
 
-Learnable metrics (MATH.md §7, :mod:`rmp_torch.metric`): the attractors take an optional full SPD
+Learnable metrics (docs/maths.md §7, :mod:`rmp_torch.metric`): the attractors take an optional full SPD
 metric from the context (``metric_key``, ``[B, 3, 3]``) in place of ``w I₃``, and the collision
 dampers an optional positive scale (``scale_key``, ``[B]``) on their metric.  Both are off by default
 (``None``): the leaves then behave exactly as before.
@@ -191,7 +191,7 @@ class CollisionDamper(Leaf):
       (``None``, the default, keeps the paper's metric: at 0.5 m approaching at 0.3 m/s it is
       ~1.4, small next to the attractors' identity metrics but not zero).
 
-    With ``curvature=True`` the GDS terms of MATH.md §4 are added: ``M = m + ½ ẋ ∂m/∂ẋ`` and
+    With ``curvature=True`` the GDS terms of docs/maths.md §4 are added: ``M = m + ½ ẋ ∂m/∂ẋ`` and
     ``f = m a − ½ (∂m/∂x) ẋ²`` (for the plain metric: ``M = 2m`` while approaching and
     ``f = m a + 2 m ẋ² / x``).
 
@@ -276,7 +276,7 @@ class CollisionDamper(Leaf):
 
 
 class JointLimit(Leaf):
-    """Joint-limit RMP (Cheng et al., RMPflow; the form of MATH.md §4) on the joint space.
+    """Joint-limit RMP (Cheng et al., RMPflow; the form of docs/maths.md §4) on the joint space.
 
     Per limited joint with range ``[l, u]``: ``s = (q − l)/(u − l)`` (clamped to [0, 1]),
     ``d = 4 s (1 − s)``, ``α_u = 1 − exp(−max(q̇,0)²/2σ²)``, ``α_l = 1 − exp(−min(q̇,0)²/2σ²)``,

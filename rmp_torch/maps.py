@@ -1,4 +1,4 @@
-"""Task maps of the RMP tree (MATH.md §2–3).
+"""Task maps of the RMP tree (docs/maths.md §2–3).
 
 A map is an ``nn.Module`` ``forward(parent, context) -> child``: ``parent`` is a
 :class:`TaskState` (or, for children of :class:`ForwardKinematics`, a :class:`LinkFrames`);
@@ -207,7 +207,7 @@ class LinkOrientation(TaskMap):
 
 
 # ---------------------------------------------------------------------------------------------
-# distance maps (MATH.md §3); obstacles are static
+# distance maps (docs/maths.md §3); obstacles are static
 # ---------------------------------------------------------------------------------------------
 class DistanceToSpheres(TaskMap):
     """Control-point spheres × sphere obstacles → scalar distances, bank ``K = P·S``.

@@ -1,4 +1,4 @@
-"""Learnable leaf metrics (MATH.md §7): bounded agent parameters → SPD attractor metrics and a collision scale.
+"""Learnable leaf metrics (docs/maths.md §7): bounded agent parameters → SPD attractor metrics and a collision scale.
 
 The agent's metric action (13 numbers in ``[−1, 1]``, appended to the 12-D VICES action by
 ``RMPVICESTransform(learn_metric=True)`` and output by the structured actor of
@@ -13,7 +13,7 @@ The agent's metric action (13 numbers in ``[−1, 1]``, appended to the 12-D VIC
   (and its GDS curvature terms).
 
 At ``a = 0`` this is exactly the paper's metrics: ``L = I`` (``exp(0) = 1``, ``s_o · 0 = 0``), so
-``M = I₃`` bit for bit, and the collision scale is 1.  No ``εI`` is added (MATH.md §7 allows one):
+``M = I₃`` bit for bit, and the collision scale is 1.  No ``εI`` is added (docs/maths.md §7 allows one):
 with ``a`` clipped to ``[−1, 1]`` the diagonal of ``L`` is ``≥ exp(−s_d)`` and the off-diagonals are
 bounded by ``s_o``, so ``L`` is invertible with ``σ_min(L) ≥ det L / σ_max(L)² > 0`` and ``M`` is SPD
 with a uniformly bounded condition number; an ``ε`` would only break the exact identity at ``a = 0``.
@@ -21,7 +21,7 @@ with a uniformly bounded condition number; an ``ε`` would only break the exact 
 Default bounds (``s_d = ln 3``, ``s_o = 0.5``, ``s_c = ln 10``): each diagonal entry of ``L`` in
 ``[1/3, 3]`` (a metric eigenvalue range of roughly ``[1/9, 9]`` along the axes), off-diagonals in
 ``[−0.5, 0.5]``, collision scale in ``[0.1, 10]``.  Parameters outside ``[−1, 1]`` are clipped
-(gradient 0 there), as the VICES dims are (MATH.md §6); a network that must keep its gradient should
+(gradient 0 there), as the VICES dims are (docs/maths.md §6); a network that must keep its gradient should
 bound its outputs itself (the structured actor uses ``tanh``).
 """
 

@@ -52,14 +52,14 @@ def build_rmp_vices_tree(
     """Build the RMP-VICES tree for ``robot``.
 
     ``spheres=planes=joint_limits=False`` leaves the two attractors: the tree then reduces to
-    VICES in task space (MATH.md §4).  ``collision``, ``joint_limit`` and ``damping`` are keyword
+    VICES in task space (docs/maths.md §4).  ``collision``, ``joint_limit`` and ``damping`` are keyword
     arguments for :class:`CollisionDamper`, :class:`JointLimit` and :class:`JointDamping`;
     ``sphere_collision`` overrides ``collision`` for the sphere dampers only (e.g. a repulsion that the
     planes, among them the door panel the hand must approach, should not have);
     ``tree_kwargs`` go to :class:`RMPTree` (resolve settings).  ``learned_metric=True`` makes the
     attractors read their metrics from the optional context keys ``metric_position`` /
     ``metric_rotation`` and the collision dampers a scale from ``collision_metric_scale``
-    (MATH.md §7); absent keys leave the paper's metrics.
+    (docs/maths.md §7); absent keys leave the paper's metrics.
 
     ``hand_geoms`` names robot geoms (e.g. ``["hand_geom"]``) whose control points the plane dampers do not
     guard from the planes the env flags in the optional context key ``plane_hand_contact [B, L]`` (the door

@@ -16,7 +16,7 @@ class TaskState:
 
     * **root-referred** (``J``, ``Jdqd`` set): ``J [B, K, m, n]`` and ``J̇q̇ [B, K, m]`` with respect
       to the root ``q`` — composed with the chain rule during pushforward (``J = J₂ J₁``,
-      ``J̇q̇ = J₂ J̇₁q̇ + J̇₂ ẋ₁``, MATH.md §1).  Kinematic maps produce these.
+      ``J̇q̇ = J₂ J̇₁q̇ + J̇₂ ẋ₁``, docs/maths.md §1).  Kinematic maps produce these.
     * **factored over the parent** (``parent``, ``local_J``, ``local_curvature`` set): each of the
       parent's ``P`` entries has ``G`` children (``K = P·G``, entry ``k = p·G + g``), each depending
       on that parent entry only, with local Jacobian ``local_J [B, P, G, m, m_p]`` and local

@@ -1,7 +1,7 @@
 """TorchRL transforms: the agent's VICES command → joint torques, and the agent-rate hold loop.
 
 * :class:`VICESTransform` / :class:`RMPVICESTransform` — the inverse path turns the agent's 12-D
-  action in ``[−1, 1]`` (MATH.md §6: Δp, Δr, position and orientation stiffness) into joint torques
+  action in ``[−1, 1]`` (docs/maths.md §6: Δp, Δr, position and orientation stiffness) into joint torques
   ``"action" [*B, 7]`` for a torque env (:class:`envs.base.JacoBatchedEnv`), reading the controller's
   state from the tensordict (``("robot", …)`` and ``("obstacles", …)`` keys), so the same transform
   works in-process, around a ``ParallelEnv`` and inside its workers.
@@ -15,7 +15,7 @@ Usage (the paper's setting: 20 Hz agent, controller at the env's control rate)::
     env = TransformedEnv(TrajFollowEnv(num_envs=8), Compose(RMPVICESTransform(), AgentRateTransform(25)))
 
 Order matters: in a ``Compose`` inverses run last → first, so the controller goes first (nearest
-the env) and the agent-rate transform after it (shared/FACTS.md).  TorchRL's ``FrameSkipTransform``
+the env) and the agent-rate transform after it (docs/modelling.md, Tool notes).  TorchRL's ``FrameSkipTransform``
 re-sends the first tick's input tensordict on every repeat, so a controller would see a stale state
 (and recompute the goal from it): that is why the hold loop is written here.
 
@@ -27,12 +27,12 @@ The collected (outer) tensordicts never contain these keys: only ``("controller"
 "clipped_fraction")`` (share of joint torques clipped to the actuator limits, ``[*B, 1]``, averaged
 over the agent step's ticks) is written to the env's output.
 
-Learned metrics (MATH.md §7): ``RMPVICESTransform(learn_metric=True)`` takes a 25-D action, the VICES
+Learned metrics (docs/maths.md §7): ``RMPVICESTransform(learn_metric=True)`` takes a 25-D action, the VICES
 command followed by the 13 metric parameters of :mod:`rmp_torch.metric` (attractor Cholesky factors and
 a collision-metric scale, neutral at 0); the metrics are held like the goal (:data:`METRIC_KEYS`).
 
 Inside a replay buffer (a ``Compose`` that no env owns) the controller transforms are the identity
-in both directions: a buffer calls ``inv`` on ``extend`` (shared/FACTS.md) and must store the
+in both directions: a buffer calls ``inv`` on ``extend`` (docs/modelling.md, Tool notes) and must store the
 agent's actions, not torques.
 """
 
@@ -97,7 +97,7 @@ EXTRA_HELD_KEYS = (*METRIC_KEYS, HELD_ACCELERATION_KEY)
 CLIPPED_KEY = ("controller", "clipped_fraction")
 #: A caller's partial-step mask, kept by :class:`AgentRateTransform` for its later ticks.
 _CALLER_STEP_KEY = "_agent_rate_step"
-#: Size of the agent's VICES action (MATH.md §6).
+#: Size of the agent's VICES action (docs/maths.md §6).
 VICES_ACTION_SIZE = 12
 
 _ROBOT_KEYS = ("q", "qd", "mass_matrix", "bias", "ee_position", "ee_rotation", "base_position", "base_rotation")
@@ -126,7 +126,7 @@ class ControllerTransform(Transform):
         robot_key, obstacles_key: sub-tensordicts holding the controller's state.
         compute_dtype: dtype of the controller's arithmetic (``None``: the state's dtype); torques are
             cast back to the state's dtype.
-        position_scale, rotation_scale, stiffness_range: the action scaling (MATH.md §6).
+        position_scale, rotation_scale, stiffness_range: the action scaling (docs/maths.md §6).
     """
 
     invertible = True
@@ -260,7 +260,7 @@ class ControllerTransform(Transform):
 
 
 class VICESTransform(ControllerTransform):
-    """VICES (MATH.md §5): operational-space impedance control with a null-space posture term.
+    """VICES (docs/maths.md §5): operational-space impedance control with a null-space posture term.
 
     ``τ = J_pᵀ Λ_pos F + J_ωᵀ Λ_ori Mr + τ_null + b`` (:func:`rmp_torch.controllers.vices_torques`),
     EE kinematics from pytorch-kinematics, ``M`` and ``b`` from the env.  ``posture`` (default the

@@ -1,4 +1,4 @@
-"""The RMP tree: pushforward → leaves → pullback → resolve, batched (MATH.md §1).
+"""The RMP tree: pushforward → leaves → pullback → resolve, batched (docs/maths.md §1).
 
 Build a tree by adding maps under the root (or under other nodes) and leaves on nodes::
 

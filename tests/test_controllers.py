@@ -197,7 +197,7 @@ def test_clip_torques_fraction() -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# VICES vs attractor-only RMP-VICES in task space (MATH.md §4 end)
+# VICES vs attractor-only RMP-VICES in task space (docs/maths.md §4 end)
 # ---------------------------------------------------------------------------------------------
 def test_vices_and_rmp_task_space_identities() -> None:
     b = 12

@@ -1,4 +1,4 @@
-"""SerialKinematics / points_on_links / link_orientation against MuJoCo and finite differences (MATH.md §2)."""
+"""SerialKinematics / points_on_links / link_orientation against MuJoCo and finite differences (docs/maths.md §2)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Every leaf against its closed form (MATH.md §4), written out independently here.
+"""Every leaf against its closed form (docs/maths.md §4), written out independently here.
 
 The oracles are plain formulas (numpy / torch elementwise), Rodrigues' formula for the rotations
 and ``torch.autograd`` for the partial derivatives of the metrics used by the GDS curvature terms.
@@ -265,7 +265,7 @@ def test_sphere_collision_overrides_only_the_sphere_dampers() -> None:
 
 
 def test_collision_damper_gds_plain_metric() -> None:
-    """MATH.md §4: for m = max(−ẋ,0)²/x⁴, M = 2m while approaching and f = m a + 2 m ẋ² / x."""
+    """docs/maths.md §4: for m = max(−ẋ,0)²/x⁴, M = 2m while approaching and f = m a + 2 m ẋ² / x."""
     rng = np.random.default_rng(6)
     x = rng.uniform(0.1, 1.0, size=(1, 50, 1))
     xd = rng.uniform(-2.0, -0.1, size=(1, 50, 1))
@@ -316,7 +316,7 @@ def test_collision_damper_rejects_bad_settings() -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# joint limits (Cheng et al., MATH.md §4)
+# joint limits (Cheng et al., docs/maths.md §4)
 # ---------------------------------------------------------------------------------------------
 LOWER = np.array([-1.0, -np.inf, 0.5, -2.0])
 UPPER = np.array([1.5, np.inf, 3.0, 2.0])
@@ -324,7 +324,7 @@ LIMITED = np.array([True, False, True, True])
 
 
 def _joint_limit_oracle(q, qd, lam, sigma, b_min, lib=np):
-    """MATH.md's metric with the documented b_min and s clamped to [0, 1]; q, qd ``[..., n]``."""
+    """docs/maths.md §4's metric with the documented b_min and s clamped to [0, 1]; q, qd ``[..., n]``."""
     lo = np.where(LIMITED, LOWER, 0.0)
     up = np.where(LIMITED, UPPER, 1.0)
     if lib is torch:
@@ -362,7 +362,7 @@ def test_joint_limit_closed_form() -> None:
 
 
 def test_joint_limit_equals_math_md_without_b_min() -> None:
-    """G = λ b⁻² exactly (MATH.md) inside the range when b_min = 0; b is d-weighted as written there."""
+    """G = λ b⁻² exactly (docs/maths.md §4) inside the range when b_min = 0; b is d-weighted as written there."""
     rng = np.random.default_rng(10)
     q = rng.uniform(0.6, 1.4, size=(32, 1, 4))
     qd = rng.normal(scale=0.5, size=(32, 1, 4))

@@ -1,4 +1,4 @@
-"""The Jaco 2 description (MJCF, limits, control points, pytorch-kinematics chain) against MuJoCo and FACTS.md."""
+"""The Jaco 2 description (MJCF, limits, control points, pytorch-kinematics chain) against MuJoCo and docs/modelling.md (The Jaco 2)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ import torch
 from rmp_torch.robots import JACO2_HOME, SerialRobot, control_points_from_capsules, jaco2
 from rmp_torch.robots.pk_compat import build_chain_from_mjcf
 
-# FACTS.md, Kinova's j2s7s300 description: ranges of the limited joints 2, 4, 6 (indices 1, 3, 5).
+# docs/modelling.md (The Jaco 2), Kinova's j2s7s300 description: ranges of the limited joints 2, 4, 6 (indices 1, 3, 5).
 LIMITED_RANGES = {1: (0.820305, 5.46288), 3: (0.523599, 5.75959), 5: (1.13446, 5.14872)}
-# FACTS.md / robosuite's Jaco actuators.
+# docs/modelling.md (The Jaco 2) / robosuite's Jaco actuators.
 TORQUE_LIMITS = np.array([30.5, 30.5, 30.5, 30.5, 30.5, 6.8, 6.8])
 # A surface point counts as covered if it lies at most this far outside some control sphere (metres).
 COVER_TOL = 1e-9
@@ -68,7 +68,7 @@ def test_mjcf_compiles_and_joints_are_as_documented(robot):
 def test_masses_and_torque_limits(robot):
     model = robot.model
     assert model.body("link_7").mass[0] == pytest.approx(0.99, abs=1e-12)
-    # FACTS.md table masses
+    # docs/modelling.md (The Jaco 2) table masses
     for name, mass in [("link_1", 0.7477), ("link_2", 0.8447), ("link_3", 0.8447), ("link_4", 0.6763), ("link_5", 0.463)]:
         assert model.body(name).mass[0] == pytest.approx(mass, abs=1e-12), name
     np.testing.assert_allclose(robot.torque_limits, TORQUE_LIMITS, rtol=0, atol=1e-12)
@@ -85,7 +85,7 @@ def test_gravity_torque_and_no_contacts_at_home(robot):
     data.qpos[:] = JACO2_HOME
     data.qvel[:] = 0.0
     mujoco.mj_forward(model, data)
-    # FACTS.md: ≈ −10.75 N·m on joint 2, 3.66 N·m on joint 4 (qfrc_bias = gravity with qvel = 0)
+    # docs/modelling.md (The Jaco 2): ≈ −10.75 N·m on joint 2, 3.66 N·m on joint 4 (qfrc_bias = gravity with qvel = 0)
     assert data.qfrc_bias[1] == pytest.approx(-10.75, abs=0.01)
     assert data.qfrc_bias[3] == pytest.approx(3.66, abs=0.01)
     assert data.ncon == 0

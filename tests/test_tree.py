@@ -1,4 +1,4 @@
-"""The RMP tree against brute-force assembly (MATH.md §1): dense autograd Jacobians of the composed
+"""The RMP tree against brute-force assembly (docs/maths.md §1): dense autograd Jacobians of the composed
 maps, J̇q̇ as the second directional derivative by nested reverse-mode autograd, and for the Jaco an
 independent forward kinematics written here from the MuJoCo model's body offsets (itself checked
 against MuJoCo).  Also: the attractor-only tree reproduces the task accelerations exactly, batch

@@ -24,7 +24,7 @@ from __future__ import annotations
 import os
 import warnings
 
-os.environ.setdefault("RL_WARNINGS", "0")  # torchrl's C++ extension does not load on torch 2.13 (shared/FACTS.md)
+os.environ.setdefault("RL_WARNINGS", "0")  # torchrl's C++ extension does not load on torch 2.13 (docs/modelling.md, Tool notes)
 
 import torch  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402

@@ -1,6 +1,6 @@
 """A structured PPO actor with the RMP tree inside it, so PPO's gradient reaches the learned metrics (issue 6 §2).
 
-Why: collectors run under ``torch.no_grad()`` and PPO only re-scores the stored action (shared/FACTS.md),
+Why: collectors run under ``torch.no_grad()`` and PPO only re-scores the stored action (docs/modelling.md, Tool notes),
 so a metric computed inside an env transform (``RMPVICESTransform(learn_metric=True)``) is learned only
 as a black-box action dimension.  Here the tree moves into the policy (RMP²-style): the loss re-evaluates
 the actor on the stored states and differentiates the log-probability of the stored joint acceleration
@@ -8,9 +8,9 @@ through the tree's resolve ``q̈ = M⁺ f`` into the metric parameters.
 
 Pipeline (one agent step)::
 
-    "observation" ─ 2×64 tanh trunk ─┬─ vices_head (12) ─ tanh ─ VICES command (MATH.md §6) ─ goal pose ─┐
-                                     └─ metric_head (13) ─ tanh ─ metrics (rmp_torch.metric) ────────────┤
-    ("robot", q, qd, ee pose, base pose), ("obstacles", …) ────────────── RMP-VICES tree (learned_metric) ┴→ loc = q̈ [*B, 7]
+    "observation" ─ 2×64 tanh trunk ─┬─ vices_head (12) ─ tanh ─ VICES command (docs/maths.md §6) ─ goal pose ─┐
+                                     └─ metric_head (13) ─ tanh ─ metrics (rmp_torch.metric) ──────────────────┤
+    ("robot", q, qd, ee pose, base pose), ("obstacles", …) ──────────────────── RMP-VICES tree (learned_metric) ┴→ loc = q̈ [*B, 7]
     loc, scale (state-independent) → IndependentNormal → "action" = sampled q̈ (rad/s²), "action_log_prob"
     (noise="metric": loc, scale and the tree's root metric M → MetricShapedNormal, see below)
 

@@ -3,7 +3,7 @@
 Modelling choices, all written once in that file:
 
 * masses, inertias, body offsets and joint ranges: Kinova's kinova-ros j2s7s300 description
-  (tabulated in shared/FACTS.md); the 0.99 kg hand rides on link 7;
+  (tabulated in docs/modelling.md, The Jaco 2); the 0.99 kg hand rides on link 7;
 * joints 2, 4, 6 limited, 1, 3, 5, 7 continuous;
 * armature 0.01 kg·m² and damping 0.1 N·m·s/rad on every joint;
 * torque limits ±30.5 N·m (joints 1–5) and ±6.8 N·m (joints 6–7), robosuite's Jaco actuators

@@ -4,7 +4,7 @@ Why not ``pytorch_kinematics.build_chain_from_mjcf`` (0.10)?
 
 * From mujoco 3.12 on it raises ``KeyError: 3``: it looks joint types up in a dict keyed by
   ``mujoco.mjtJoint`` members, which no longer compare equal to the numpy integers that
-  ``MjModel.joint(i).type`` holds (shared/FACTS.md).  Pinning mujoco ≤ 3.11 would cut users off
+  ``MjModel.joint(i).type`` holds (docs/modelling.md, Tool notes).  Pinning mujoco ≤ 3.11 would cut users off
   current MuJoCo releases.
 * It builds every offset as a float32 ``Transform3d``, so a float64 chain made from it carries
   float32-rounded offsets (FK errors ~1e-8 m); our MuJoCo comparison tests ask for 1e-8.

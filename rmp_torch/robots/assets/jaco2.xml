@@ -2,7 +2,7 @@
   Kinova Jaco 2, 7-DOF spherical wrist (j2s7s300), written for rmp-torch.
 
   Numbers (body offsets, masses, COMs, inertias, joint ranges) come from Kinova's kinova-ros
-  description of the j2s7s300 as tabulated in shared/FACTS.md; the file itself is this
+  description of the j2s7s300 as tabulated in docs/modelling.md (The Jaco 2); the file itself is this
   project's. It is the single source of truth: MuJoCo compiles it and pytorch-kinematics
   builds its chain from it (rmp_torch.robots.jaco2).
 
