@@ -1,4 +1,9 @@
-"""rmp-torch: a batched, differentiable RMP tree (RMPflow) in torch, and the RMP-VICES controller."""
+"""rmp-torch: a batched, differentiable RMP tree (RMPflow) in torch, and the RMP-VICES controller.
+
+The core (tree, maps, leaves, resolve, kinematics, robots, tree configuration, schema) needs torch and
+pytorch-kinematics only; the TorchRL transforms (:mod:`rmp_torch.transforms`) are imported on first use, so
+``import rmp_torch`` works without torchrl.
+"""
 
 from rmp_torch import controllers, leaves, maps, robots
 from rmp_torch.controllers import (
@@ -35,7 +40,6 @@ from rmp_torch.maps import (
 from rmp_torch.resolve import resolve
 from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.state import TaskState
-from rmp_torch.transforms import AgentRateTransform, ControllerTransform, RMPVICESTransform, VICESTransform, controlled_env
 from rmp_torch.tree import Node, RMPResult, RMPTree, pullback
 from rmp_torch.tree_config import (
     DEFAULT_TREE_CONFIG,
@@ -107,3 +111,14 @@ __all__ = [
     "vices_from_state",
     "vices_torques",
 ]
+
+#: Names served by :mod:`rmp_torch.transforms` (TorchRL), imported on first access.
+_TORCHRL_NAMES = ("AgentRateTransform", "ControllerTransform", "RMPVICESTransform", "VICESTransform", "controlled_env")
+
+
+def __getattr__(name: str) -> object:
+    if name in _TORCHRL_NAMES:
+        from rmp_torch import transforms
+
+        return getattr(transforms, name)
+    raise AttributeError(f"module 'rmp_torch' has no attribute {name!r}")

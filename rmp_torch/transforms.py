@@ -75,6 +75,7 @@ from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.scenes import STIFFNESS_RANGE
+from rmp_torch.schema import OBSTACLE_KEYS, OPTIONAL_OBSTACLE_KEYS, ROBOT_KEYS, tree_context
 from rmp_torch.tree import RMPTree
 from rmp_torch.tree_config import DEFAULT_TREE_OPTIONS as DEFAULT_TREE_OPTIONS  # re-exported: its historic home
 from rmp_torch.tree_config import RMPVICESTreeConfig, default_tree_config
@@ -102,12 +103,7 @@ _CALLER_STEP_KEY = "_agent_rate_step"
 #: Size of the agent's VICES action (docs/maths.md §6).
 VICES_ACTION_SIZE = 12
 
-_ROBOT_KEYS = ("q", "qd", "mass_matrix", "bias", "ee_position", "ee_rotation", "base_position", "base_rotation")
-#: The ("obstacles", …) entries of the envs, named as build_rmp_vices_tree's context keys.
-OBSTACLE_KEYS = ("sphere_centers", "sphere_radii", "sphere_mask", "plane_points", "plane_normals", "plane_mask")
-#: ("obstacles", …) entries passed on when present (a user env may not publish them): the planes the hand
-#: may touch (``build_rmp_vices_tree(hand_geoms=…)``) and the planes' rates (``moving_planes=True``).
-OPTIONAL_OBSTACLE_KEYS = ("plane_hand_contact", "plane_velocities", "plane_angular_velocities")
+_ROBOT_KEYS = ROBOT_KEYS
 
 
 def _get(tensordict: TensorDictBase, key: tuple[str, ...] | str, user: str) -> Tensor:
@@ -366,12 +362,7 @@ class RMPVICESTransform(ControllerTransform):
         return command
 
     def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
-        context = {**command}
-        for key in OBSTACLE_KEYS + OPTIONAL_OBSTACLE_KEYS:
-            if key in state:
-                context[key] = state[key]
-        context["base_position"], context["base_rotation"] = state["base_position"], state["base_rotation"]
-        qdd = self.tree(state["q"], state["qd"], context).qdd
+        qdd = self.tree(state["q"], state["qd"], tree_context(state, command)).qdd
         return inverse_dynamics_torque(state["mass_matrix"], qdd, state["bias"])
 
 

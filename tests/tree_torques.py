@@ -6,15 +6,13 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
+from rmp_torch.schema import tensordict_tree_context
 from rmp_torch.transforms import GOAL_KEYS
 
 
 def tree_context(state: TensorDictBase, command: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """``command`` (goal, metric keys) plus every ``("obstacles", …)`` entry of ``state`` and its base pose."""
-    context = dict(command)
-    context.update({k: v for k, v in state["obstacles"].items()})
-    context["base_position"], context["base_rotation"] = state["robot", "base_position"], state["robot", "base_rotation"]
-    return context
+    return tensordict_tree_context(state, command)
 
 
 def tree_torques(transform, inverted: TensorDictBase, state: TensorDictBase) -> torch.Tensor:

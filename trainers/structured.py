@@ -59,6 +59,7 @@ from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.scenes import STIFFNESS_RANGE
+from rmp_torch.schema import tree_context
 from rmp_torch.transforms import (
     HELD_ACCELERATION_KEY,
     OBSTACLE_KEYS,
@@ -240,16 +241,13 @@ class StructuredRMPPolicy(nn.Module):
 
     def tree_context(self, vices: Tensor, metric: Tensor, state: dict[str, Tensor]) -> dict[str, Tensor]:
         """The tree's context from the agent's command and the state (goal pose as ``RMPVICESTransform``)."""
-        context = {
+        command = {
             **goal_command(
                 vices, state["ee_position"], state["ee_rotation"], self.position_scale, self.rotation_scale, self.stiffness_range
             ),
-            "base_position": state["base_position"],
-            "base_rotation": state["base_rotation"],
             **scale_metric_action(metric, *self.metric_scales).as_context(),
         }
-        context.update({k: state[k] for k in POLICY_OBSTACLE_KEYS})
-        return context
+        return tree_context(state, command)
 
     def forward(self, observation: Tensor, *state_values: Tensor) -> tuple[Tensor, ...]:
         state = dict(zip(POLICY_ROBOT_KEYS + POLICY_OBSTACLE_KEYS, state_values, strict=True))
