@@ -4,7 +4,9 @@ A leaf is an ``nn.Module`` ``forward(state, context) -> LeafOutput`` on a :class
 bank ``[B, K, m]``.  It returns the desired acceleration ``a [B, K, m]`` and the metric, either
 diagonal ``[B, K, m]`` (banks of scalar leaves, identity metrics) or full ``[B, K, m, m]``.  A
 leaf with GDS curvature terms also returns its natural-form force ``f [B, K, m]`` (then
-``f ≠ M a`` in general; the tree pulls back ``f``).
+``f ≠ M a`` in general; the tree pulls back ``f``); a leaf may return ``(f, M)`` alone
+(:meth:`LeafOutput.natural`, ``accel=None``).  Every context key a leaf reads must be declared in
+its ``context_spec()``: the tree passes it only those (:mod:`rmp_torch.tree_checks`).
 
 Learnable metrics (MATH.md §7, :mod:`rmp_torch.metric`): the attractors take an optional full SPD
 metric from the context (``metric_key``, ``[B, 3, 3]``) in place of ``w I₃``, and the collision
@@ -36,15 +38,24 @@ def _constant(value: float) -> nn.Parameter:
 
 
 class LeafOutput(NamedTuple):
-    """``accel [B, K, m]``, ``metric [B, K, m]`` (diagonal) or ``[B, K, m, m]``, optional ``force [B, K, m]``."""
+    """``accel [B, K, m]``, ``metric [B, K, m]`` (diagonal) or ``[B, K, m, m]``, optional ``force [B, K, m]``.
 
-    accel: Tensor
+    A leaf in natural form only returns ``accel=None`` with its force (:meth:`natural`): the tree
+    pulls back ``f`` and ``M`` and never needs ``a = M⁺ f``.
+    """
+
+    accel: Tensor | None
     metric: Tensor
     force: Tensor | None = None
 
+    @classmethod
+    def natural(cls, force: Tensor, metric: Tensor) -> LeafOutput:
+        """A natural-form output ``(f, M)``, without an acceleration."""
+        return cls(None, metric, force)
+
     @property
     def diagonal(self) -> bool:
-        return self.metric.dim() == self.accel.dim()
+        return self.metric.dim() == (self.accel if self.accel is not None else self.force).dim()
 
 
 class Leaf(nn.Module):

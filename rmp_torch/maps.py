@@ -100,6 +100,10 @@ class DifferentiableMap(TaskMap):
             return y, yd, curvature
 
         y, yd, curvature = vmap(single)(x, xd)
+        if y.dtype != x.dtype:  # metadata only: free, and static under torch.compile
+            raise TypeError(
+                f"DifferentiableMap: its function returned dtype {y.dtype} for {x.dtype} coordinates (a constant of another dtype?)"
+            )
         j_local = vmap(jacfwd(fn))(x)  # [B, m, d]
         parent_j, parent_jdqd = parent.root_jacobian()
         jac = j_local @ parent_j.reshape(b, -1, parent_j.shape[-1])

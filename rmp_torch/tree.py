@@ -37,6 +37,7 @@ from rmp_torch.leaves import Leaf, LeafOutput
 from rmp_torch.maps import TaskMap
 from rmp_torch.resolve import resolve
 from rmp_torch.state import TaskState
+from rmp_torch.tree_checks import CheckedContext, ContextKeyError, check_leaf_output, check_map_output, describe, dtype_error
 
 
 class Node(nn.Module):
@@ -196,6 +197,8 @@ class RMPTree(nn.Module):
         self._names: set[str] = {"root"}
         self._structure = None
         self._domains: dict[str, tuple[str, str | None]] = {}
+        # (dtype, device, context keys) of the calls whose maps and leaves passed the checks of rmp_torch.tree_checks
+        self._checked: set[tuple[torch.dtype, torch.device, tuple[str, ...]]] = set()
         self.root = Node("root", None, self)
         self._compiled = None  # torch.compile'd _assemble, see compile_core
         self._compile_kwargs: dict[str, object] = {}
@@ -227,6 +230,7 @@ class RMPTree(nn.Module):
             raise ValueError(f"RMP tree already has a node or leaf named '{name}'")
         self._names.add(name)
         self._structure = None  # node order and context spec are rebuilt on the next call
+        self._checked = set()  # and the new maps and leaves are checked on it
         if self._compiled is not None:  # a new graph for the new shape of the tree
             self.compile_core(True, **self._compile_kwargs)
 
@@ -338,17 +342,30 @@ class RMPTree(nn.Module):
             keep: keep per-node states, leaf outputs and pulled-back leaf terms in the result.
             timings: if given, accumulates seconds per phase (``fk``, ``maps``, ``leaves``,
                 ``pullback_resolve``); synchronises CUDA between phases.
+
+        The first call per tree structure, dtype, device and set of context keys evaluates the maps and
+        leaves eagerly under the checks of :mod:`rmp_torch.tree_checks` (undeclared context keys, output
+        shapes, dtypes and devices, each error naming the map or leaf); later calls skip them.
         """
         batch, q, qd, ctx = self._prepare(q, qd, context)
         n = self.dof
         if q.shape[0] == 0:  # an empty batch: nothing to evaluate (several maps' reshapes need a known size)
             zero = q.new_zeros
             return RMPResult(qdd=zero(*batch, n), force=zero(*batch, n), metric=zero(*batch, n, n))
+        signature = (q.dtype, q.device, tuple(ctx))
+        given = None if signature in self._checked else set(context or {})
         if self._compiled is not None and not keep and timings is None:
+            if given is not None:  # once, eagerly, so that the graph never holds the checks (nor fails on a user's error)
+                self._checked_push_and_leaves(q, qd, ctx, given)
+                self._checked.add(signature)
             qdd, force, metric = self._run_compiled(q, qd, ctx)
             return RMPResult(qdd=qdd.reshape(*batch, n), force=force.reshape(*batch, n), metric=metric.reshape(*batch, n, n))
         clock = _Clock(timings, q.device)
-        states, outputs = self._push_and_leaves(q, qd, ctx, clock)
+        if given is None:
+            states, outputs = self._push_and_leaves(q, qd, ctx, clock)
+        else:
+            states, outputs = self._checked_push_and_leaves(q, qd, ctx, given, clock)
+            self._checked.add(signature)
         force, metric = self._pullback(states, outputs)
         qdd = resolve(metric, force, self.eps_rel, self.eps_abs, self.max_accel)
         clock.lap("pullback_resolve")
@@ -375,6 +392,33 @@ class RMPTree(nn.Module):
         for node in [self.root] + [n for _, n in order]:
             for name, leaf in node.leaves.items():
                 outputs.append((name, node.name, leaf(states[node.name], ctx)))
+        if clock is not None:
+            clock.lap("leaves")
+        return states, outputs
+
+    def _checked_push_and_leaves(
+        self, q: Tensor, qd: Tensor, ctx: dict[str, Tensor], given: set[str], clock: _Clock | None = None
+    ) -> tuple[dict[str, object], list[tuple[str, str, LeafOutput]]]:
+        """:meth:`_push_and_leaves` with every map and leaf checked (:mod:`rmp_torch.tree_checks`), errors naming it."""
+        order, (spec, optional) = self._cached_structure()
+        checked = CheckedContext(ctx, given, set(spec), optional)
+        states: dict[str, object] = {"root": TaskState.root(q, qd)}
+        for parent, node in order:
+            checked.reader = ("map", node.name, node.task_map)
+            who = describe(*checked.reader)
+            child = _named_call(who, node.task_map, states[parent.name], checked, q.dtype)
+            check_map_output(who, child, q.shape[0], self.dof, q, len(node.leaves) > 0)
+            states[node.name] = child
+            if clock is not None:
+                clock.lap(node.task_map.stage)
+        outputs: list[tuple[str, str, LeafOutput]] = []
+        for node in [self.root] + [n for _, n in order]:
+            for name, leaf in node.leaves.items():
+                checked.reader = ("leaf", name, leaf)
+                who = describe(*checked.reader)
+                out = _named_call(who, leaf, states[node.name], checked, q.dtype)
+                check_leaf_output(who, node.name, out, states[node.name], q)
+                outputs.append((name, node.name, out))
         if clock is not None:
             clock.lap("leaves")
         return states, outputs
@@ -421,6 +465,21 @@ class RMPTree(nn.Module):
                 f_r, m_r = pull_to_root(state, blocks.pop(node.name))
                 force, metric = force + f_r, metric + m_r
         return force, metric
+
+
+def _named_call(who: str, module: nn.Module, state: object, context: CheckedContext, dtype: torch.dtype) -> object:
+    """``module(state, context)``; a dtype mismatch inside it re-raised as a ``TypeError`` naming ``who``, other errors noted."""
+    try:
+        return module(state, context)
+    except ContextKeyError:
+        raise  # names the reader already
+    except Exception as error:
+        named = dtype_error(who, error, dtype)
+        if named is not None:
+            raise named from error
+        if hasattr(error, "add_note"):  # Python ≥ 3.11
+            error.add_note(f"raised in {who} of the RMP tree")
+        raise
 
 
 class _Clock:
