@@ -295,7 +295,7 @@ class JointLimit(Leaf):
     ``a = ν_p (q₀ − q) − ν_d q̇`` with ``q₀`` mid-range.  ``b_min`` keeps ``G`` finite at a limit
     (``G ≤ λ / b_min²``).  Continuous joints get metric 0 (no leaf).
 
-    Defaults are the published ones (λ 0.01, σ 0.1, ν_p = ν_d = 1e-5); the controllers issue
+    Defaults are the published ones (λ 0.01, σ 0.1, ν_p = ν_d = 1e-5); the default tree
     tunes them for the Jaco.  ``curvature=True`` adds the GDS terms with the factor λ included:
     ``M = G + ½ q̇ ∂G/∂q̇``, ``f = G a − ½ (∂G/∂q) q̇²``.
 
