@@ -3,8 +3,8 @@
 Scene, reward (paper eq. 7), observation vector, task and obstacle sampling. The batched TorchRL
 base env (``envs/base.py``) owns the ``MjData`` and calls these; nothing here needs torch.
 
-Layout (world frame, metres): the work cell of :mod:`envs.door` (floor ``z = 0``, the robot base at
-:data:`envs.door.BASE_POS` = ``(0, 0, 0.80)`` on a pedestal, table top at ``z = 0.75`` spanning
+Layout (world frame, metres): the work cell of :mod:`envs.workcell` (floor ``z = 0``, the robot base at
+:data:`envs.workcell.BASE_POS` = ``(0, 0, 0.80)`` on a pedestal, table top at ``z = 0.75`` spanning
 ``x ∈ [0.15, 0.95]``, ``y ∈ [-0.6, 0.6]``), a 5 cm cube (0.3 kg, free joint) on the table, a goal
 marker (a mocap body carrying a non-colliding site) and 2 mocap obstacle slots parked at ``z = -10``.
 The table top is the RMP tree's plane (:func:`block_planes`).
@@ -21,19 +21,17 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from envs.door import (
+from envs.workcell import (
     BASE_Z,
     N_OBSTACLE_SLOTS,
-    OBSTACLE_CLEARANCE,
     OBSTACLE_RADIUS,
     TABLE_EXTENT,
     TABLE_TOP_Z,
     add_table,
-    ee_kinematics,
-    home_arm_distance,
     rejection_sample,
     segment_distance,
     task_scene_spec,
+    workcell_obstacle_ok,
 )
 from rmp_torch.robots.serial_robot import SerialRobot
 
@@ -69,7 +67,7 @@ APPROACH_TOP_Z = BASE_Z + 0.15
 
 
 def add_block_task(spec: mujoco.MjSpec) -> None:
-    """Add the pedestal, table, block and goal marker to ``spec`` (which holds the robot, base at :data:`BASE_POS`).
+    """Add the pedestal, table, block and goal marker to ``spec`` (which holds the robot, base at :data:`envs.workcell.BASE_POS`).
 
     Names: body ``block`` with free joint ``block_joint``, geom ``block_geom`` and site ``block_site``
     (centre); mocap body ``goal`` with site ``goal_site`` (a sphere of radius :data:`GOAL_TOLERANCE`,
@@ -93,7 +91,7 @@ def add_block_task(spec: mujoco.MjSpec) -> None:
 
 
 def build_block_spec(robot: SerialRobot | None = None) -> mujoco.MjSpec:
-    """The block-pushing scene: the arm (base at :data:`BASE_POS`), floor, pedestal, table, block, goal, 2 obstacle slots.
+    """The block-pushing scene: the arm (base at :data:`envs.workcell.BASE_POS`), floor, pedestal, table, block, goal, 2 obstacle slots.
 
     Names as in :func:`add_block_task`, plus geom ``floor`` and the mocap bodies ``obstacle_0/1``
     (geoms ``obstacle_0/1_geom``). The robot comes first (``qpos[0:7]``); the block's free joint
@@ -191,24 +189,6 @@ def block_observation(ee_pos: np.ndarray, ee_quat: np.ndarray, block_pos: np.nda
     return np.concatenate([ee_pos, np.asarray(ee_quat, dtype=np.float64), block_pos - ee_pos, goal_pos - block_pos], axis=-1)
 
 
-def block_state(model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
-    """EE pose, block and goal positions of one ``data`` (after ``mj_forward`` / ``mj_step``), world frame.
-
-    Returns a dict with ``ee_pos [3]``, ``ee_quat [4]``, ``block_pos [3]``, ``goal_pos [3]``, ``d_h2c``, ``d_c2g`` (m).
-    """
-    ee_pos, ee_quat, _, _ = ee_kinematics(model, data)
-    block_pos = data.body("block").xpos.copy()
-    goal_pos = data.mocap_pos[model.body_mocapid[model.body("goal").id]].copy()
-    return {
-        "ee_pos": ee_pos,
-        "ee_quat": ee_quat,
-        "block_pos": block_pos,
-        "goal_pos": goal_pos,
-        "d_h2c": np.asarray(np.linalg.norm(block_pos - ee_pos)),
-        "d_c2g": np.asarray(np.linalg.norm(goal_pos - block_pos)),
-    }
-
-
 # ---- task and obstacle sampling -----------------------------------------------------------------
 
 
@@ -248,14 +228,13 @@ def block_path_segments(block: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray
 
 def block_obstacle_ok(centres: np.ndarray, block: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """``[M]`` bool: sphere centres ``[M, 3]`` that keep clear of the block's corridor (:func:`block_path_segments`,
-    by :data:`BLOCK_PATH_RADIUS`), the table and the arm at home (by :data:`OBSTACLE_CLEARANCE`)."""
+    by :data:`BLOCK_PATH_RADIUS`), the table and the arm at home (:func:`envs.workcell.workcell_obstacle_ok`)."""
     centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
     r = OBSTACLE_RADIUS
     a, b = block_path_segments(block, goal)
     d_path = segment_distance(centres[:, None, :], a[None], b[None]).min(axis=1)
     ok = d_path >= r + BLOCK_PATH_RADIUS
-    ok &= centres[:, 2] - r >= TABLE_TOP_Z + OBSTACLE_CLEARANCE
-    ok &= home_arm_distance(centres) >= r + OBSTACLE_CLEARANCE
+    ok &= workcell_obstacle_ok(centres)
     return ok
 
 

@@ -5,17 +5,17 @@ into :class:`~envs.base.JacoBatchedEnv`:
 
 * scene: :func:`envs.block.add_block_task` (pedestal, table, 5 cm cube on a free joint, goal marker)
   on the base env's robot / floor / lights / obstacle slots; the robot base sits at
-  :data:`envs.door.BASE_POS` on the pedestal (the default ``base_pos``; the samplers assume it);
+  :data:`envs.workcell.BASE_POS` on the pedestal (the default ``base_pos``; the samplers assume it);
 * per episode (``self.rngs[i]``): block start and goal from :func:`envs.block.sample_block_task`
   (:func:`envs.block.set_block_task` puts them in the env's ``MjData``);
 * observation ``[N, 13]``: :func:`envs.block.block_observation` (layout :data:`envs.block.BLOCK_OBS_LAYOUT`):
-  EE position, quaternion (w x y z, sign fixed to ``w ≥ 0`` as :func:`envs.door.ee_kinematics` does),
+  EE position, quaternion (w x y z, sign fixed to ``w ≥ 0``: ``q`` and ``−q`` are one rotation),
   block − EE and goal − block;
 * reward, per control tick: :func:`envs.block.block_reward` (paper eq. 7, weights ``reward_config``,
   default :class:`envs.block.BlockReward`) of the new state divided by ``ticks_per_agent_step`` (an
   agent step sums to eq. 7's per-step value) plus the base env's safety penalties;
   success (block centre within :data:`envs.block.GOAL_TOLERANCE` of the goal) terminates the episode;
-* allowed contacts: the hand (:data:`envs.door.HAND_GEOMS`) on the block (:data:`envs.block.BLOCK_TASK_GEOMS`);
+* allowed contacts: the hand (:data:`envs.workcell.HAND_GEOMS`) on the block (:data:`envs.block.BLOCK_TASK_GEOMS`);
   every other robot contact (table, pedestal, obstacles, self) is a collision;
 * RMP plane (``P = 1``, masked in): the table top (:func:`envs.block.block_planes`).
 
@@ -31,7 +31,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
-from envs import block, door, scene
+from envs import block, scene, workcell
 from envs.base import JacoBatchedEnv
 
 #: Sensor the block task adds (after the robot's): the block centre (``block_site``), world frame.
@@ -46,10 +46,10 @@ class BlockEnv(JacoBatchedEnv):
         eval_obstacles: 2 random spheres per episode (evaluation scenes) instead of parking them.
         reward_config: the eq. 7 weights (:class:`envs.block.BlockReward`, validated).
         **kwargs: :class:`~envs.base.JacoBatchedEnv` options (substeps, max_ticks, seed, …);
-            ``base_pos`` defaults to :data:`envs.door.BASE_POS`.
+            ``base_pos`` defaults to :data:`envs.workcell.BASE_POS`.
     """
 
-    n_spheres = door.N_OBSTACLE_SLOTS
+    n_spheres = workcell.N_OBSTACLE_SLOTS
     n_planes = 1
     observation_size = block.BLOCK_OBS_DIM
 
@@ -58,7 +58,7 @@ class BlockEnv(JacoBatchedEnv):
     ) -> None:
         self.eval_obstacles = eval_obstacles
         self.reward_config = reward_config if reward_config is not None else block.BlockReward()
-        kwargs.setdefault("base_pos", tuple(door.BASE_POS))
+        kwargs.setdefault("base_pos", tuple(workcell.BASE_POS))
         super().__init__(num_envs, **kwargs)
 
     # ---- scene ----------------------------------------------------------------------------------
@@ -69,7 +69,7 @@ class BlockEnv(JacoBatchedEnv):
         )
 
     def _allowed_contact_pairs(self) -> list[tuple[str, str]]:
-        return [(h, t) for h in sorted(door.HAND_GEOMS) for t in sorted(block.BLOCK_TASK_GEOMS)]
+        return [(h, t) for h in sorted(workcell.HAND_GEOMS) for t in sorted(block.BLOCK_TASK_GEOMS)]
 
     def _setup_task(self) -> None:
         model = self.model
@@ -127,7 +127,7 @@ class BlockEnv(JacoBatchedEnv):
 
     def _write_observation(self, out: np.ndarray) -> None:
         out[:, 0:7] = self._ee_block
-        # q and −q are one rotation: keep w ≥ 0 as envs.door.ee_kinematics does
+        # q and −q are one rotation: keep w ≥ 0, so the observation stays continuous near the identity
         out[:, 3:7] *= np.where(out[:, 3:4] < 0, -1.0, 1.0)
         out[:, 7:10] = self.block_position - self.arm.ee_position
         out[:, 10:13] = self.goal_position - self.block_position

@@ -4,8 +4,9 @@ The scene, its RMP planes, the reward, the observation vector and the evaluation
 batched TorchRL base env (``envs/base.py``) owns the ``MjData`` and the episode logic and calls
 these functions; nothing here needs torch.
 
-Layout (world frame, metres; the robot base sits at :data:`BASE_POS` = ``(0, 0, 0.80)``, unrotated,
-on a pedestal; the floor is the plane ``z = 0``)::
+Layout (world frame, metres; the work cell of :mod:`envs.workcell`: the robot base at
+:data:`envs.workcell.BASE_POS` = ``(0, 0, 0.80)``, unrotated, on a pedestal; the floor is the plane
+``z = 0``)::
 
       +y                         |  door, closed: front face in the plane x = 0.65, y in [0.10, 0.50]
        ^                         |
@@ -34,56 +35,37 @@ on a pedestal; the floor is the plane ``z = 0``)::
 * Hinge ``door_hinge``: range ``0 … π/2`` rad, damping 10 N·m·s/rad (VICES, shared/FACTS.md),
   friction loss 1 N·m (so the door stays where it is left), armature 0.01 kg·m², no spring: the
   closed door rests on its lower limit.
-* Two obstacle slots (mocap bodies carrying a 5 cm sphere each) are parked at ``z = -10`` when
-  unused, so the N ``MjData`` of one ``MjModel`` place them independently (:func:`set_obstacles`).
-  Contact bits follow ``envs/scene.py``: floor ``contype 2``, obstacles ``contype 4``, both
-  ``conaffinity 1``: they touch the robot and the task objects, never each other.
+* Two obstacle slots (the work cell's mocap spheres), parked at ``z = -10`` when unused.
 
 :func:`build_door_spec` builds the whole scene; :func:`add_door_task` adds only the pedestal, table
-and door to a spec that already holds the robot (base at :data:`BASE_POS`), floor and obstacle
-slots, as the base env's ``_build_task_scene`` hook needs. The shared work-cell pieces (pedestal,
-table, obstacle slots, end-effector readout, rejection sampler) live here too; :mod:`envs.block`
-reuses them.
+and door to a spec that already holds the robot (base at :data:`envs.workcell.BASE_POS`), floor and
+obstacle slots, as the base env's ``_build_task_scene`` hook needs. The work-cell pieces shared with
+:mod:`envs.block` (pedestal, table, obstacle slots, rejection sampler, geometry) are :mod:`envs.workcell`'s.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
 
 import mujoco
 import numpy as np
 
-from envs import scene
-from rmp_torch.robots import jaco2
+from envs.workcell import (
+    BASE_Z,
+    N_OBSTACLE_SLOTS,
+    OBSTACLE_CLEARANCE,
+    OBSTACLE_RADIUS,
+    TABLE_EXTENT,
+    TABLE_TOP_Z,
+    add_table,
+    box_distance,
+    rejection_sample,
+    segment_distance,
+    task_scene_spec,
+    workcell_obstacle_ok,
+)
+from envs.workcell import HAND_GEOMS as HAND_GEOMS  # the door's allowed pairs are HAND_GEOMS × DOOR_TASK_GEOMS
 from rmp_torch.robots.serial_robot import SerialRobot
-
-# ---- work cell (shared with envs.block) -------------------------------------------------------
-
-#: Robot base position, m (world), unrotated. Pass it as the base env's ``base_pos``.
-BASE_POS = np.array([0.0, 0.0, 0.80])
-BASE_Z = float(BASE_POS[2])
-#: Pedestal top, m: 3 cm below the base so the base capsule (reaching 2.5 cm below the base
-#: origin) does not touch it; contacts between two static bodies are filtered anyway.
-PEDESTAL_TOP_Z = BASE_Z - 0.03
-#: Table top height, m: 5 cm below the base, so the hand pointing down can push a 5 cm block at
-#: mid-height and still reach the far edge of the task regions.
-TABLE_TOP_Z = BASE_Z - 0.05
-#: Table top extent ``(x_min, x_max, y_min, y_max)``, m. The front edge stays 10 cm clear of the base capsule.
-TABLE_EXTENT = (0.15, 0.95, -0.60, 0.60)
-#: Table friction (sliding, torsional, rolling); MuJoCo uses the larger of the two geoms' values.
-TABLE_FRICTION = (0.6, 0.005, 0.0001)
-#: Obstacle sphere radius, m (paper: "two spherical obstacles with a radius of 5 cm"); ``envs/scene.py``'s.
-OBSTACLE_RADIUS = scene.OBSTACLE_RADIUS
-#: Number of obstacle slots in every scene.
-N_OBSTACLE_SLOTS = 2
-#: Where unused obstacles are parked, m: far below the floor. Mocap geoms are static, and MuJoCo
-#: never tests two static geoms against each other, so a parked sphere makes no contact.
-OBSTACLE_PARK = np.array(scene.PARKED_POSITION)
-#: Mocap body and geom names of the obstacle slots (``envs/scene.py`` builds them).
-OBSTACLE_BODIES = tuple(scene.obstacle_body_name(k) for k in range(N_OBSTACLE_SLOTS))
-OBSTACLE_GEOMS = tuple(scene.obstacle_geom_name(k) for k in range(N_OBSTACLE_SLOTS))
 
 # ---- door geometry (world frame; see the module docstring) --------------------------------------
 
@@ -107,72 +89,13 @@ POST_XY, POST_RADIUS = (HINGE_XY[0] + 0.01, HINGE_XY[1] - 0.03), 0.015
 
 #: Geoms that the hand may touch without it being a collision (the task object).
 DOOR_TASK_GEOMS = frozenset({"door_panel", "door_handle", "door_handle_grip"})
-#: The robot geoms allowed to touch the task geoms (the hand pushing / hooking).
-HAND_GEOMS = frozenset({"hand_geom"})
-
-
-def allowed_contact_pairs(
-    model: mujoco.MjModel, task_geoms: frozenset[str], hand_geoms: frozenset[str] = HAND_GEOMS
-) -> list[tuple[int, int]]:
-    """Geom-id pairs ``(hand geom, task geom)`` whose contacts are not collisions (the base env's hook)."""
-    return [(model.geom(h).id, model.geom(t).id) for h in sorted(hand_geoms) for t in sorted(task_geoms)]
-
-
-def add_table(spec: mujoco.MjSpec) -> None:
-    """Add the pedestal under the base and the table (geoms ``pedestal``, ``table``) to ``spec``'s world body."""
-    world = spec.worldbody
-    ped_half = 0.5 * PEDESTAL_TOP_Z
-    world.add_geom(
-        name="pedestal", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.10, 0.10, ped_half], pos=[0, 0, ped_half], rgba=[0.4, 0.4, 0.4, 1]
-    )
-    x0, x1, y0, y1 = TABLE_EXTENT
-    half_h = 0.5 * TABLE_TOP_Z
-    world.add_geom(
-        name="table",
-        type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[0.5 * (x1 - x0), 0.5 * (y1 - y0), half_h],
-        pos=[0.5 * (x0 + x1), 0.5 * (y0 + y1), half_h],
-        friction=list(TABLE_FRICTION),
-        rgba=[0.6, 0.45, 0.3, 1],
-    )
-
-
-def set_obstacles(model: mujoco.MjModel, data: mujoco.MjData, centres: np.ndarray | None) -> None:
-    """Place the obstacle slots of one ``data`` at ``centres`` ``[k, 3]`` (world, m; ``k ≤`` slots); park the rest.
-
-    Mocap positions live in ``MjData``, so every env of a batch sharing one ``MjModel`` has its own
-    obstacles. Call ``mj_forward`` afterwards for the geoms' ``xpos`` to follow.
-    """
-    centres = np.zeros((0, 3)) if centres is None else np.asarray(centres, dtype=np.float64).reshape(-1, 3)
-    if len(centres) > N_OBSTACLE_SLOTS:
-        raise ValueError(f"centres: {len(centres)} obstacles for {N_OBSTACLE_SLOTS} slots")
-    for k, name in enumerate(OBSTACLE_BODIES):
-        mocap = int(model.body_mocapid[model.body(name).id])
-        data.mocap_pos[mocap] = centres[k] if k < len(centres) else OBSTACLE_PARK
-
-
-def ee_kinematics(model: mujoco.MjModel, data: mujoco.MjData, site: str = "ee_site") -> tuple[np.ndarray, ...]:
-    """End-effector pose and velocity of one ``data`` (after ``mj_forward`` / ``mj_step``), world frame.
-
-    Returns:
-        ``pos [3]`` (m), ``quat [4]`` (w x y z, unit, sign fixed to ``w ≥ 0``), ``linvel [3]`` (m/s),
-        ``angvel [3]`` (rad/s).
-    """
-    sid = model.site(site).id
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, data.site_xmat[sid])
-    quat = quat if quat[0] >= 0 else -quat  # q and -q are one rotation; keep the observation continuous near identity
-    vel = np.zeros(6)
-    # flg_local=0: world-aligned frame at the site, [angular, linear]
-    mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_SITE, sid, vel, 0)
-    return data.site_xpos[sid].copy(), quat, vel[3:].copy(), vel[:3].copy()
 
 
 # ---- scene --------------------------------------------------------------------------------------
 
 
 def add_door_task(spec: mujoco.MjSpec) -> None:
-    """Add the pedestal, table and door to ``spec`` (which holds the robot with its base at :data:`BASE_POS`).
+    """Add the pedestal, table and door to ``spec`` (which holds the robot with its base at :data:`envs.workcell.BASE_POS`).
 
     Names: joint ``door_hinge``; geoms ``door_panel``, ``door_handle`` (stem), ``door_handle_grip``,
     ``door_frame`` (the fixed post beside the hinge), ``pedestal``, ``table``; sites ``handle_site``
@@ -229,33 +152,19 @@ def add_door_task(spec: mujoco.MjSpec) -> None:
 
 
 def build_door_spec(robot: SerialRobot | None = None) -> mujoco.MjSpec:
-    """The door-opening scene: the arm (base at :data:`BASE_POS`), floor, pedestal, table, door, 2 obstacle slots.
+    """The door-opening scene: the arm (base at :data:`envs.workcell.BASE_POS`), floor, pedestal, table, door, 2 obstacle slots.
 
-    Names as in :func:`add_door_task`, plus geom ``floor`` and the mocap bodies :data:`OBSTACLE_BODIES`
-    (geoms :data:`OBSTACLE_GEOMS`). The robot comes first, so its ``qpos``/``qvel`` are ``[0:7]`` and
-    the hinge's is ``[7]``. Time step 2 ms (VICES). Compile with ``spec.compile()``.
+    Names as in :func:`add_door_task`, plus geom ``floor`` and the mocap bodies
+    :data:`envs.workcell.OBSTACLE_BODIES` (geoms :data:`envs.workcell.OBSTACLE_GEOMS`). The robot comes
+    first, so its ``qpos``/``qvel`` are ``[0:7]`` and the hinge's is ``[7]``. Time step 2 ms (VICES).
+    Compile with ``spec.compile()``.
     """
     return task_scene_spec(robot, add_door_task)
 
 
-def task_scene_spec(robot: SerialRobot | None, add_task: Callable[[mujoco.MjSpec], None]) -> mujoco.MjSpec:
-    """The arm at :data:`BASE_POS` in ``envs/scene.py``'s scene (floor, lights, sensors, 2 ms), the task's
-    bodies from ``add_task``, and :data:`N_OBSTACLE_SLOTS` parked obstacle slots — the door and block
-    tasks' pure-MuJoCo scenes (the batched envs assemble the same pieces through their hooks)."""
-    spec = scene.robot_scene_spec(robot or jaco2(), BASE_POS)
-    add_task(spec)
-    scene.add_obstacle_slots(spec, N_OBSTACLE_SLOTS, OBSTACLE_RADIUS)
-    return spec
-
-
-def door_hinge_state(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[float, float]:
-    """Hinge angle (rad, 0 = closed, positive = open towards the robot) and angular velocity (rad/s)."""
-    jid = model.joint("door_hinge").id
-    return float(data.qpos[model.jnt_qposadr[jid]]), float(data.qvel[model.jnt_dofadr[jid]])
-
-
 def door_planes_from_angle(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Batched :func:`door_planes`: ``angle [N]`` (rad) → ``points [N, 2, 3]`` (m) and unit ``normals [N, 2, 3]``, world frame.
+    """The RMP tree's two half-spaces for the door task (table top, door front face), world frame:
+    ``angle [N]`` (hinge, rad) → ``points [N, 2, 3]`` (m) and unit ``normals [N, 2, 3]``.
 
     Row 0 is the table top (a point on the top surface, normal ``+z``); row 1 is the door panel's
     front face: a point on the hinge line (which lies in the front face), normal
@@ -271,20 +180,6 @@ def door_planes_from_angle(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     normals[:, 1, 0] = -np.cos(angle)
     normals[:, 1, 1] = -np.sin(angle)
     return points, normals
-
-
-def door_planes(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
-    """The RMP tree's two half-spaces for the door task (table top, door front face), world frame.
-
-    Computed from the current hinge angle in ``data.qpos`` (no ``mj_forward`` needed: the door body
-    hangs from the world, so only the angle moves the panel); see :func:`door_planes_from_angle`.
-
-    Returns:
-        ``points [2, 3]`` (m) and unit ``normals [2, 3]``.
-    """
-    angle, _ = door_hinge_state(model, data)
-    points, normals = door_planes_from_angle(np.array([angle]))
-    return points[0], normals[0]
 
 
 # ---- reward and observation ---------------------------------------------------------------------
@@ -384,41 +279,17 @@ def door_observation(
     return np.concatenate([np.asarray(p, dtype=np.float64) for p in parts], axis=-1)
 
 
-def door_observation_from_data(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-    """``[18]`` observation of one ``data`` (after ``mj_forward`` / ``mj_step``)."""
-    pos, quat, linvel, angvel = ee_kinematics(model, data)
-    angle, velocity = door_hinge_state(model, data)
-    handle = data.site("handle_site").xpos
-    obs = door_observation(pos[None], quat[None], linvel[None], angvel[None], handle[None], np.array([angle]), np.array([velocity]))
-    return obs[0]
-
-
 # ---- evaluation obstacles -----------------------------------------------------------------------
 
 #: Bounding volume of the door task's obstacle centres ``[[x0, y0, z0], [x1, y1, z1]]`` (world, m):
 #: the space between the arm and the door that the arm crosses to reach and pull the handle.
 #: Rejection sampling removes the door's swing, the handle's path, the table and the arm at home.
 DOOR_OBSTACLE_VOLUME = np.array([[0.15, -0.50, TABLE_TOP_Z + 0.08], [0.60, 0.50, BASE_Z + 0.60]])
-#: Clearance between an obstacle's surface and the swept door, the table, the arm at home, or another obstacle, m.
-OBSTACLE_CLEARANCE = 0.03
 #: Extra clearance around the handle's path, m: room for the hand (capsule radius 4.5 cm) riding on it.
 HANDLE_PATH_CLEARANCE = 0.045 + 0.03
 #: Angle step (rad) of the discretised swing. A door point at radius R from the axis is at most
 #: ``R · step / 2`` from a sampled pose: < 2.5 mm for the grip's far end (R ≈ 0.47 m), inside the clearance.
 _SWING_STEP = 0.01
-
-
-def segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance ``[..., ]`` of ``points [..., 3]`` to the segment ``a b`` (``[3]`` each, or broadcastable ``[..., 3]``)."""
-    ab = b - a
-    t = np.clip(np.sum((points - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-12), 0.0, 1.0)
-    return np.linalg.norm(points - (a + t[..., None] * ab), axis=-1)
-
-
-def _box_distance(points: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """Distance ``[...]`` of ``points [..., 3]`` to an axis-aligned box (0 inside)."""
-    q = np.abs(points - centre) - half
-    return np.linalg.norm(np.maximum(q, 0.0), axis=-1)
 
 
 def door_swing_distance(points: np.ndarray, max_angle: float = HINGE_RANGE[1]) -> np.ndarray:
@@ -444,7 +315,7 @@ def door_swing_distance(points: np.ndarray, max_angle: float = HINGE_RANGE[1]) -
     )
     panel_c = np.array([0.5 * PANEL_THICKNESS, 0.5 * PANEL_WIDTH, PANEL_BOTTOM_Z + 0.5 * PANEL_HEIGHT])
     panel_h = np.array([0.5 * PANEL_THICKNESS, 0.5 * PANEL_WIDTH, 0.5 * PANEL_HEIGHT])
-    d_panel = _box_distance(local, panel_c, panel_h)
+    d_panel = box_distance(local, panel_c, panel_h)
     stem_a, stem_b = np.array([0.0, HANDLE_OFFSET, HANDLE_Z]), np.array([-HANDLE_STEM_LENGTH, HANDLE_OFFSET, HANDLE_Z])
     grip_a = np.array([-HANDLE_STEM_LENGTH, HANDLE_OFFSET - HANDLE_GRIP_HALF, HANDLE_Z])
     grip_b = np.array([-HANDLE_STEM_LENGTH, HANDLE_OFFSET + HANDLE_GRIP_HALF, HANDLE_Z])
@@ -468,59 +339,6 @@ def handle_path_distance(points: np.ndarray, max_angle: float = HINGE_RANGE[1]) 
     return segment_distance(points[:, None, :], path[None, :-1], path[None, 1:]).min(axis=1)
 
 
-@lru_cache(maxsize=1)
-def _home_capsules() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """End points ``a, b [G, 3]`` (world) and radii ``[G]`` of the Jaco's capsules at its home posture, base at :data:`BASE_POS`."""
-    robot = jaco2()
-    model = robot.model
-    data = mujoco.MjData(model)
-    data.qpos[:] = robot.home
-    mujoco.mj_forward(model, data)
-    a, b, r = [], [], []
-    for g in range(model.ngeom):
-        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE:
-            continue
-        axis = data.geom_xmat[g].reshape(3, 3)[:, 2] * model.geom_size[g, 1]
-        a.append(BASE_POS + data.geom_xpos[g] - axis)
-        b.append(BASE_POS + data.geom_xpos[g] + axis)
-        r.append(model.geom_size[g, 0])
-    return np.array(a), np.array(b), np.array(r)
-
-
-def home_arm_distance(points: np.ndarray) -> np.ndarray:
-    """Distance ``[M]`` (m) of ``points [M, 3]`` (world) to the arm's capsules at ``robot.home`` (base at :data:`BASE_POS`)."""
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    a, b, r = _home_capsules()
-    return (segment_distance(points[:, None, :], a[None], b[None]) - r[None]).min(axis=1)
-
-
-def rejection_sample(
-    rng: np.random.Generator,
-    volume: np.ndarray,
-    n: int,
-    keep: Callable[[np.ndarray], np.ndarray],
-    max_tries: int = 10_000,
-) -> np.ndarray:
-    """``n`` sphere centres ``[n, 3]`` drawn uniformly in ``volume`` (``[[lo], [hi]]``) where ``keep(centres [M,3]) → [M] bool``
-    holds and every pair is ≥ ``2 r + clearance`` apart. Candidates are drawn in batches of 64.
-
-    Raises ``RuntimeError`` if ``max_tries`` candidates gave no solution (a mis-specified volume).
-    """
-    chosen: list[np.ndarray] = []
-    tried = 0
-    while len(chosen) < n:
-        if tried >= max_tries:
-            raise RuntimeError(f"rejection_sample: no valid obstacle position in {max_tries} candidates; check the volume")
-        cand = rng.uniform(volume[0], volume[1], size=(64, 3))
-        tried += len(cand)
-        for c in cand[keep(cand)]:
-            if all(np.linalg.norm(c - o) >= 2 * OBSTACLE_RADIUS + OBSTACLE_CLEARANCE for o in chosen):
-                chosen.append(c)
-                if len(chosen) == n:
-                    break
-    return np.array(chosen).reshape(n, 3)
-
-
 def door_obstacle_ok(centres: np.ndarray) -> np.ndarray:
     """``[M]`` bool: sphere centres ``[M, 3]`` that keep clear of the swept door, the handle's path, the table,
     the hinge post and the arm at home (each by its clearance, see the module constants)."""
@@ -528,8 +346,7 @@ def door_obstacle_ok(centres: np.ndarray) -> np.ndarray:
     r = OBSTACLE_RADIUS
     ok = door_swing_distance(centres) >= r + OBSTACLE_CLEARANCE
     ok &= handle_path_distance(centres) >= r + HANDLE_PATH_CLEARANCE
-    ok &= centres[:, 2] - r >= TABLE_TOP_Z + OBSTACLE_CLEARANCE
-    ok &= home_arm_distance(centres) >= r + OBSTACLE_CLEARANCE
+    ok &= workcell_obstacle_ok(centres)
     ok &= np.linalg.norm(centres[:, :2] - np.asarray(POST_XY), axis=-1) >= POST_RADIUS + r + OBSTACLE_CLEARANCE
     return ok
 

@@ -4,10 +4,10 @@ The scene, reward, observation and obstacle sampler are those of :mod:`envs.door
 them into :class:`~envs.base.JacoBatchedEnv`:
 
 * scene: :func:`envs.door.add_door_task` (pedestal, table, hinged door with a T handle) on the base
-  env's robot / floor / lights / obstacle slots; the robot base sits at :data:`envs.door.BASE_POS`
+  env's robot / floor / lights / obstacle slots; the robot base sits at :data:`envs.workcell.BASE_POS`
   on the pedestal (the default ``base_pos``; the sampler's geometry assumes it);
 * observation ``[N, 18]``: :func:`envs.door.door_observation` (layout :data:`envs.door.DOOR_OBS_LAYOUT`):
-  EE position, quaternion (w x y z, sign fixed to ``w ≥ 0`` as :func:`envs.door.ee_kinematics` does),
+  EE position, quaternion (w x y z, sign fixed to ``w ≥ 0``: ``q`` and ``−q`` are one rotation),
   linear and angular velocity, handle position, hinge angle and velocity — read from sensors, so
   they are part of the per-tick gather;
 * reward, per control tick: the dense terms of :func:`envs.door.door_reward` of the new state
@@ -15,7 +15,7 @@ them into :class:`~envs.base.JacoBatchedEnv`:
   agent step's summed reward has VICES's per-step scale at any control rate), the success bonus
   once, plus the base env's safety penalties; success (the door open and still,
   :func:`envs.door.door_success`) terminates the episode;
-* allowed contacts: the hand (:data:`envs.door.HAND_GEOMS`) on the door panel, stem and grip
+* allowed contacts: the hand (:data:`envs.workcell.HAND_GEOMS`) on the door panel, stem and grip
   (:data:`envs.door.DOOR_TASK_GEOMS`); every other robot contact (table, pedestal, door post,
   obstacles, self) is a collision;
 * RMP planes (``P = 2``, both masked in): slot 0 the table top, slot 1 the panel's front face,
@@ -30,7 +30,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from envs import door, scene
+from envs import door, scene, workcell
 from envs.base import JacoBatchedEnv
 
 #: Sensors the door task adds (after the robot's), consecutive: handle position, hinge angle, hinge velocity.
@@ -47,17 +47,17 @@ class DoorEnv(JacoBatchedEnv):
         eval_obstacles: 2 random spheres per episode (evaluation scenes) instead of parking them.
         reward_config: the reward weights (:class:`envs.door.DoorReward`).
         **kwargs: :class:`~envs.base.JacoBatchedEnv` options (substeps, max_ticks, seed, …);
-            ``base_pos`` defaults to :data:`envs.door.BASE_POS`.
+            ``base_pos`` defaults to :data:`envs.workcell.BASE_POS`.
     """
 
-    n_spheres = door.N_OBSTACLE_SLOTS
+    n_spheres = workcell.N_OBSTACLE_SLOTS
     n_planes = 2
     observation_size = door.DOOR_OBS_DIM
 
     def __init__(self, num_envs: int = 1, *, eval_obstacles: bool = False, reward_config: door.DoorReward | None = None, **kwargs) -> None:
         self.eval_obstacles = eval_obstacles
         self.reward_config = reward_config if reward_config is not None else door.DoorReward()
-        kwargs.setdefault("base_pos", tuple(door.BASE_POS))
+        kwargs.setdefault("base_pos", tuple(workcell.BASE_POS))
         super().__init__(num_envs, **kwargs)
 
     # ---- scene ----------------------------------------------------------------------------------
@@ -69,7 +69,7 @@ class DoorEnv(JacoBatchedEnv):
         spec.add_sensor(name=SENSOR_HINGE_VEL, type=mujoco.mjtSensor.mjSENS_JOINTVEL, objtype=joint, objname="door_hinge")
 
     def _allowed_contact_pairs(self) -> list[tuple[str, str]]:
-        return [(h, t) for h in sorted(door.HAND_GEOMS) for t in sorted(door.DOOR_TASK_GEOMS)]
+        return [(h, t) for h in sorted(workcell.HAND_GEOMS) for t in sorted(door.DOOR_TASK_GEOMS)]
 
     def _setup_task(self) -> None:
         model = self.model
@@ -118,7 +118,7 @@ class DoorEnv(JacoBatchedEnv):
 
     def _write_observation(self, out: np.ndarray) -> None:
         out[:, 0:13] = self._ee_block
-        # q and −q are one rotation: keep w ≥ 0 as envs.door.ee_kinematics does
+        # q and −q are one rotation: keep w ≥ 0, so the observation stays continuous near the identity
         out[:, 3:7] *= np.where(out[:, 3:4] < 0, -1.0, 1.0)
         out[:, 13:18] = self._task_block
 

@@ -10,9 +10,11 @@ import mujoco
 import numpy as np
 import pytest
 from scripted_plans import block_push_line, hook_on_arc, smooth_step_targets
+from single_data import allowed_contact_pairs, block_state, door_hinge_state, door_observation_from_data, door_planes, set_obstacles
 
 from envs import block as B
 from envs import door as D
+from envs import workcell as W
 from rmp_torch.robots import jaco2
 
 ROBOT = jaco2()
@@ -46,7 +48,7 @@ def home_data(model: mujoco.MjModel) -> mujoco.MjData:
 def forbidden_contacts(model: mujoco.MjModel, data: mujoco.MjData, task_geoms: frozenset[str]) -> list[tuple[str, str]]:
     """Contacts of a robot geom with anything, except the hand touching a task geom."""
     robot = robot_geoms(model)
-    allowed = {frozenset(p) for p in D.allowed_contact_pairs(model, task_geoms)}
+    allowed = {frozenset(p) for p in allowed_contact_pairs(model, task_geoms)}
     out = []
     for c in data.contact[: data.ncon]:
         pair = (int(c.geom1), int(c.geom2))
@@ -69,7 +71,7 @@ def test_scene_compiles_home_is_collision_free(task: str, door_model: mujoco.MjM
     task_geoms = D.DOOR_TASK_GEOMS if task == "door" else B.BLOCK_TASK_GEOMS
     assert model.opt.timestep == pytest.approx(0.002)
     assert model.nu == DOF and model.njnt >= DOF + 1
-    for name in ("table", "floor", "pedestal", *D.OBSTACLE_GEOMS, *task_geoms):
+    for name in ("table", "floor", "pedestal", *W.OBSTACLE_GEOMS, *task_geoms):
         model.geom(name)  # KeyError if missing
     data = home_data(model)
     assert forbidden_contacts(model, data, frozenset()) == []  # not even the hand touches anything
@@ -94,7 +96,7 @@ def test_obstacle_slots_are_parked_mocap_and_collide_with_the_arm(
     task: str, door_model: mujoco.MjModel, block_model: mujoco.MjModel
 ) -> None:
     model = door_model if task == "door" else block_model
-    for body, geom in zip(D.OBSTACLE_BODIES, D.OBSTACLE_GEOMS):
+    for body, geom in zip(W.OBSTACLE_BODIES, W.OBSTACLE_GEOMS):
         assert model.body_mocapid[model.body(body).id] >= 0
         assert model.geom(geom).size[0] == pytest.approx(0.05)
     a, b = mujoco.MjData(model), mujoco.MjData(model)
@@ -102,17 +104,17 @@ def test_obstacle_slots_are_parked_mocap_and_collide_with_the_arm(
         data.qpos[:DOF] = ROBOT.home
     mujoco.mj_forward(model, a)
     hand_pos = a.geom("hand_geom").xpos.copy()
-    np.testing.assert_allclose(a.geom(D.OBSTACLE_GEOMS[0]).xpos, D.OBSTACLE_PARK)
+    np.testing.assert_allclose(a.geom(W.OBSTACLE_GEOMS[0]).xpos, W.OBSTACLE_PARK)
     # one MjData gets a sphere on the hand, the other keeps its slots parked
-    D.set_obstacles(model, a, hand_pos[None])
+    set_obstacles(model, a, hand_pos[None])
     mujoco.mj_forward(model, a)
     mujoco.mj_forward(model, b)
     hits = forbidden_contacts(model, a, frozenset())
-    assert ("hand_geom", D.OBSTACLE_GEOMS[0]) in hits or (D.OBSTACLE_GEOMS[0], "hand_geom") in hits
+    assert ("hand_geom", W.OBSTACLE_GEOMS[0]) in hits or (W.OBSTACLE_GEOMS[0], "hand_geom") in hits
     assert forbidden_contacts(model, b, frozenset()) == []
-    np.testing.assert_allclose(b.geom(D.OBSTACLE_GEOMS[0]).xpos, D.OBSTACLE_PARK)
+    np.testing.assert_allclose(b.geom(W.OBSTACLE_GEOMS[0]).xpos, W.OBSTACLE_PARK)
     with pytest.raises(ValueError, match="centres"):
-        D.set_obstacles(model, a, np.zeros((3, 3)))
+        set_obstacles(model, a, np.zeros((3, 3)))
 
 
 # ---- rewards --------------------------------------------------------------------------------------
@@ -168,7 +170,7 @@ def test_door_observation_layout_against_mujoco(door_model: mujoco.MjModel) -> N
     data.qpos[DOF] = 0.4
     data.qvel[: DOF + 1] = rng.normal(0, 0.5, DOF + 1)
     mujoco.mj_forward(model, data)
-    obs = D.door_observation_from_data(model, data)
+    obs = door_observation_from_data(model, data)
     assert obs.shape == (D.DOOR_OBS_DIM,)
     lay = D.DOOR_OBS_LAYOUT
     site = model.site("ee_site").id
@@ -197,7 +199,7 @@ def test_block_observation_layout_against_mujoco(block_model: mujoco.MjModel) ->
     data = home_data(model)
     B.set_block_task(model, data, np.array([0.5, 0.1, B.BLOCK_Z]), np.array([0.4, -0.05, B.BLOCK_Z]))
     mujoco.mj_forward(model, data)
-    state = B.block_state(model, data)
+    state = block_state(model, data)
     obs = B.block_observation(*(state[k][None] for k in ("ee_pos", "ee_quat", "block_pos", "goal_pos")))[0]
     lay = B.BLOCK_OBS_LAYOUT
     assert obs.shape == (B.BLOCK_OBS_DIM,)
@@ -216,7 +218,7 @@ def test_door_planes_follow_the_panel(angle: float, door_model: mujoco.MjModel) 
     model = door_model
     data = home_data(model)
     data.qpos[DOF] = angle
-    points, normals = D.door_planes(model, data)  # before mj_forward: reads qpos only
+    points, normals = door_planes(model, data)  # before mj_forward: reads qpos only
     mujoco.mj_forward(model, data)
     assert points.shape == normals.shape == (2, 3)
     np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0)
@@ -256,8 +258,8 @@ def test_block_plane_is_the_table_top(block_model: mujoco.MjModel) -> None:
 def test_door_obstacles_respect_constraints(door_model: mujoco.MjModel) -> None:
     model = door_model
     data = home_data(model)
-    r = D.OBSTACLE_RADIUS
-    obstacles = [model.geom(g).id for g in D.OBSTACLE_GEOMS]
+    r = W.OBSTACLE_RADIUS
+    obstacles = [model.geom(g).id for g in W.OBSTACLE_GEOMS]
     door_geoms = [model.geom(g).id for g in ("door_panel", "door_handle", "door_handle_grip")]
     static = [model.geom(g).id for g in ("table", "door_frame", "pedestal", "floor")]
     arm = sorted(robot_geoms(model))
@@ -284,7 +286,7 @@ def test_door_obstacles_respect_constraints(door_model: mujoco.MjModel) -> None:
         data.qpos[DOF] = a
         data.qpos[:DOF] = ROBOT.home
         for centres in samples:
-            D.set_obstacles(model, data, centres)
+            set_obstacles(model, data, centres)
             mujoco.mj_kinematics(model, data)
             for o in obstacles:
                 min_door = min(min_door, *(geom_distance(model, data, o, g) for g in door_geoms))
@@ -300,11 +302,11 @@ def test_door_obstacles_respect_constraints(door_model: mujoco.MjModel) -> None:
 def test_block_task_and_obstacles_respect_constraints(block_model: mujoco.MjModel) -> None:
     model = block_model
     data = home_data(model)
-    r = D.OBSTACLE_RADIUS
-    obstacles = [model.geom(g).id for g in D.OBSTACLE_GEOMS]
+    r = W.OBSTACLE_RADIUS
+    obstacles = [model.geom(g).id for g in W.OBSTACLE_GEOMS]
     block_geom, table = model.geom("block_geom").id, model.geom("table").id
     arm = sorted(robot_geoms(model))
-    x0, x1, y0, y1 = D.TABLE_EXTENT
+    x0, x1, y0, y1 = W.TABLE_EXTENT
     lo, hi = B.BLOCK_OBSTACLE_VOLUME
     for seed in range(N_SEEDS):
         rng = np.random.default_rng(seed)
@@ -312,7 +314,7 @@ def test_block_task_and_obstacles_respect_constraints(block_model: mujoco.MjMode
         centres = B.sample_block_obstacles(rng, start, goal)
         # block and goal rest on the table top, inside the table, 10–20 cm apart
         for p in (start, goal):
-            assert p[2] == pytest.approx(D.TABLE_TOP_Z + 0.025)
+            assert p[2] == pytest.approx(W.TABLE_TOP_Z + 0.025)
             assert x0 + 0.1 < p[0] < x1 - 0.1 and y0 + 0.1 < p[1] < y1 - 0.1
             assert np.hypot(*p[:2]) < 0.75  # within the arm's reach of the base axis
         assert 0.10 <= np.linalg.norm(goal - start) <= 0.20
@@ -324,7 +326,7 @@ def test_block_task_and_obstacles_respect_constraints(block_model: mujoco.MjMode
         d_seg = np.linalg.norm(centres - (start + t[:, None] * ab), axis=-1)
         assert d_seg.min() > r + np.sqrt(3) * 0.025 + 0.02
         # MuJoCo: spheres above the table, clear of the arm at home and of the block at start and goal
-        D.set_obstacles(model, data, centres)
+        set_obstacles(model, data, centres)
         for p in (start, goal):
             B.set_block_task(model, data, p, goal)
             mujoco.mj_kinematics(model, data)
@@ -413,7 +415,7 @@ def test_scripted_controller_opens_the_door(door_model: mujoco.MjModel) -> None:
     monitor = Monitor(model, D.DOOR_TASK_GEOMS)
     on_arc = hook_on_arc  # the hook (tests/scripted_plans.py), swung with the door
     above = on_arc(0.0, 0.0) + [0, 0, 0.22]
-    reach = [D.BASE_POS + [0.40, -0.02, 0.30], above, on_arc(0.0, 0.0)]
+    reach = [W.BASE_POS + [0.40, -0.02, 0.30], above, on_arc(0.0, 0.0)]
     follow(model, data, reach, [0.8, 0.8, 0.8], monitor)
     assert data.qpos[DOF] == pytest.approx(0.0, abs=1e-3)  # reaching did not move the door
     t0 = data.time
@@ -423,7 +425,7 @@ def test_scripted_controller_opens_the_door(door_model: mujoco.MjModel) -> None:
     assert data.time - t0 == pytest.approx(2.0)
     # keep pulling to past the success angle, then let go of the motion and hold
     follow(model, data, [on_arc(a) for a in np.linspace(0.55, 1.3, 8)], [0.5] * 8, monitor, hold=1.0)
-    angle, speed = D.door_hinge_state(model, data)
+    angle, speed = door_hinge_state(model, data)
     assert angle > 1.04 and abs(speed) < 0.05
     d = np.linalg.norm(data.site("ee_site").xpos - data.site("handle_site").xpos)
     assert D.door_success(angle, speed) and D.door_reward(angle, speed, d) > 530.0
@@ -443,8 +445,8 @@ def test_scripted_controller_pushes_the_block(seed: int, block_model: mujoco.MjM
     stance, end = block_push_line(start, goal)
     d0 = np.linalg.norm(goal - start)
     r0 = B.block_reward(np.linalg.norm(start - data.site("ee_site").xpos), d0)
-    follow(model, data, [D.BASE_POS + [0.40, -0.02, 0.15], stance + [0, 0, 0.12], stance, end], [0.8, 1.0, 1.0, 3.0], monitor, hold=0.5)
-    state = B.block_state(model, data)
+    follow(model, data, [W.BASE_POS + [0.40, -0.02, 0.15], stance + [0, 0, 0.12], stance, end], [0.8, 1.0, 1.0, 3.0], monitor, hold=0.5)
+    state = block_state(model, data)
     assert d0 - state["d_c2g"] > 0.03, (d0, state["d_c2g"])
     assert B.block_reward(state["d_h2c"], state["d_c2g"]) > r0
     assert abs(state["block_pos"][2] - B.BLOCK_Z) < 0.005  # pushed along the table, not tipped or lifted

@@ -29,6 +29,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import step_mdp
 
 from envs import door as D
+from envs import workcell as W
 from envs.block_env import BlockEnv
 from envs.door_env import DoorEnv
 from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE
@@ -41,14 +42,14 @@ AGENT_DT = 0.05  # s: 5 control ticks of 10 ms (configs/train.yaml)
 def door_waypoints() -> tuple[list[np.ndarray], list[float]]:
     """EE targets (m) and durations (s): reach over the hook, drop in, pull along the arc to 1.4 rad, hold."""
     pull = [hook_on_arc(a) for a in np.linspace(0.15, 1.4, 12)]
-    targets = [D.BASE_POS + [0.40, -0.02, 0.30], hook_on_arc(0.0, 0.0) + [0, 0, 0.22], hook_on_arc(0.0, 0.0), *pull, pull[-1]]
+    targets = [W.BASE_POS + [0.40, -0.02, 0.30], hook_on_arc(0.0, 0.0) + [0, 0, 0.22], hook_on_arc(0.0, 0.0), *pull, pull[-1]]
     return targets, [0.8, 0.8, 0.8, *[0.5] * 12, 3.0]
 
 
 def block_waypoints(start: np.ndarray, goal: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
     """EE targets (m) and durations (s): over the stance behind the block, down, push to the goal, hold."""
     stance, end = block_push_line(start, goal)
-    return [D.BASE_POS + [0.40, -0.02, 0.15], stance + [0, 0, 0.12], stance, end, end], [0.8, 1.0, 1.0, 3.0, 0.5]
+    return [W.BASE_POS + [0.40, -0.02, 0.15], stance + [0, 0, 0.12], stance, end, end], [0.8, 1.0, 1.0, 3.0, 0.5]
 
 
 def scripted_action(ee: np.ndarray, rot: np.ndarray, target: np.ndarray, target_rot: np.ndarray) -> np.ndarray:

@@ -13,6 +13,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
+from single_data import block_state, door_observation_from_data  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 from torchrl.envs import SerialEnv  # noqa: E402
 from torchrl.envs.utils import check_env_specs  # noqa: E402
@@ -20,6 +21,7 @@ from torchrl.envs.utils import check_env_specs  # noqa: E402
 from envs import BlockEnv, DoorEnv  # noqa: E402
 from envs import block as B  # noqa: E402
 from envs import door as D  # noqa: E402
+from envs import workcell as W  # noqa: E402
 from envs.scene import PARKED_POSITION  # noqa: E402
 
 DOF = 7
@@ -77,7 +79,7 @@ def test_check_env_specs(cls, n: int) -> None:
     assert td["obstacles", "plane_points"].shape == (n, p, 3) and td["obstacles", "plane_mask"].tolist() == [[1.0] * p] * n
     # the hand may touch the door panel (row 1; its contacts are allowed pairs), never the table
     assert td["obstacles", "plane_hand_contact"].tolist() == [[0.0, 1.0] if cls is DoorEnv else [0.0]] * n
-    torch.testing.assert_close(td["robot", "base_position"], torch.tensor(D.BASE_POS, dtype=torch.float32).expand(n, 3))
+    torch.testing.assert_close(td["robot", "base_position"], torch.tensor(W.BASE_POS, dtype=torch.float32).expand(n, 3))
 
 
 def test_serial_env_check_specs() -> None:
@@ -116,7 +118,7 @@ def test_door_observation_matches_independent_state() -> None:
         data.qpos[:] = env.datas[i].qpos
         data.qvel[:] = env.datas[i].qvel
         mujoco.mj_forward(model, data)
-        expected = D.door_observation_from_data(model, data)
+        expected = door_observation_from_data(model, data)
         np.testing.assert_allclose(td["observation"][i].numpy(), expected, atol=1e-9)
     assert td["observation"][1, D.DOOR_OBS_LAYOUT["hinge_angle"]].item() == pytest.approx(0.6)
     assert td["observation"][1, D.DOOR_OBS_LAYOUT["hinge_velocity"]].item() == pytest.approx(-0.3)
@@ -137,7 +139,7 @@ def test_block_observation_matches_independent_state() -> None:
         goal = env.datas[i].mocap_pos[env.model.body_mocapid[env.model.body("goal").id]]
         data.mocap_pos[model.body_mocapid[model.body("goal").id]] = goal
         mujoco.mj_forward(model, data)
-        s = B.block_state(model, data)
+        s = block_state(model, data)
         expected = B.block_observation(s["ee_pos"][None], s["ee_quat"][None], s["block_pos"][None], s["goal_pos"][None])[0]
         np.testing.assert_allclose(td["observation"][i].numpy(), expected, atol=1e-9)
         np.testing.assert_allclose(goal, env.goal_position[i])
@@ -287,7 +289,7 @@ def test_door_eval_spheres_respect_the_sampler_and_seed() -> None:
     np.testing.assert_allclose(td["obstacles", "sphere_radii"].numpy(), 0.05)
     assert np.all(centres >= lo) and np.all(centres <= hi)
     assert D.door_obstacle_ok(centres.reshape(-1, 3)).all()
-    assert np.all(np.linalg.norm(centres[:, 0] - centres[:, 1], axis=-1) >= 2 * D.OBSTACLE_RADIUS + D.OBSTACLE_CLEARANCE)
+    assert np.all(np.linalg.norm(centres[:, 0] - centres[:, 1], axis=-1) >= 2 * W.OBSTACLE_RADIUS + W.OBSTACLE_CLEARANCE)
     # the MuJoCo spheres are where the outputs say
     for i, d in enumerate(env.datas):
         for k in range(2):
@@ -318,7 +320,7 @@ def test_block_eval_spheres_and_task_respect_the_samplers_and_seed() -> None:
     for i in range(4):
         start, goal = env.block_start[i], env.goal_position[i]
         assert B.block_obstacle_ok(centres[i], start, goal).all()
-        assert np.linalg.norm(centres[i, 0] - centres[i, 1]) >= 2 * B.OBSTACLE_RADIUS + B.OBSTACLE_CLEARANCE
+        assert np.linalg.norm(centres[i, 0] - centres[i, 1]) >= 2 * W.OBSTACLE_RADIUS + W.OBSTACLE_CLEARANCE
         assert x0 <= start[0] <= x1 and y0 <= start[1] <= y1 and start[2] == pytest.approx(B.BLOCK_Z)
         assert B.GOAL_DISTANCE[0] <= np.linalg.norm(goal - start) <= B.GOAL_DISTANCE[1]
         np.testing.assert_allclose(env.datas[i].body("block").xpos, start, atol=1e-12)

@@ -1,0 +1,176 @@
+"""The work cell of the table-top tasks (door opening, block pushing): the pure MuJoCo / numpy parts.
+
+Layout (world frame, metres; the floor is the plane ``z = 0``): the robot base at :data:`BASE_POS` =
+``(0, 0, 0.80)``, unrotated, on a pedestal; the table top at :data:`TABLE_TOP_Z` = 0.75, 5 cm below
+the base, spanning :data:`TABLE_EXTENT` (its front edge 15 cm in front of the base axis).
+
+* Two obstacle slots (mocap bodies carrying a 5 cm sphere each) are parked at ``z = -10`` when
+  unused, so the N ``MjData`` of one ``MjModel`` place them independently.  Contact bits follow
+  ``envs/scene.py``: floor ``contype 2``, obstacles ``contype 4``, both ``conaffinity 1``: they touch
+  the robot and the task objects, never each other.
+* :func:`task_scene_spec` assembles a task's pure-MuJoCo scene: the arm at :data:`BASE_POS` in
+  ``envs/scene.py``'s scene, the task's bodies, the obstacle slots.  The batched envs assemble the same
+  pieces through their hooks; a task's ``add_*_task`` starts with :func:`add_table`.
+* Evaluation obstacles are drawn by :func:`rejection_sample` in a task's volume, with a task's
+  keep-out test; :func:`workcell_obstacle_ok` is the part every task shares (clear of the table top
+  and of the arm at its home posture, by :data:`OBSTACLE_CLEARANCE`).
+* Geometry: :func:`segment_distance`, :func:`box_distance`, and :func:`home_arm_distance` to the
+  arm's capsules at ``robot.home``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import lru_cache
+
+import mujoco
+import numpy as np
+
+from envs import scene
+from rmp_torch.robots import jaco2
+from rmp_torch.robots.serial_robot import SerialRobot
+
+# ---- layout ---------------------------------------------------------------------------------------
+
+#: Robot base position, m (world), unrotated. Pass it as the base env's ``base_pos``.
+BASE_POS = np.array([0.0, 0.0, 0.80])
+BASE_Z = float(BASE_POS[2])
+#: Pedestal top, m: 3 cm below the base so the base capsule (reaching 2.5 cm below the base
+#: origin) does not touch it; contacts between two static bodies are filtered anyway.
+PEDESTAL_TOP_Z = BASE_Z - 0.03
+#: Table top height, m: 5 cm below the base, so the hand pointing down can push a 5 cm block at
+#: mid-height and still reach the far edge of the task regions.
+TABLE_TOP_Z = BASE_Z - 0.05
+#: Table top extent ``(x_min, x_max, y_min, y_max)``, m. The front edge stays 10 cm clear of the base capsule.
+TABLE_EXTENT = (0.15, 0.95, -0.60, 0.60)
+#: Table friction (sliding, torsional, rolling); MuJoCo uses the larger of the two geoms' values.
+TABLE_FRICTION = (0.6, 0.005, 0.0001)
+#: Obstacle sphere radius, m (paper: "two spherical obstacles with a radius of 5 cm"); ``envs/scene.py``'s.
+OBSTACLE_RADIUS = scene.OBSTACLE_RADIUS
+#: Number of obstacle slots in every scene.
+N_OBSTACLE_SLOTS = 2
+#: Where unused obstacles are parked, m: far below the floor. Mocap geoms are static, and MuJoCo
+#: never tests two static geoms against each other, so a parked sphere makes no contact.
+OBSTACLE_PARK = np.array(scene.PARKED_POSITION)
+#: Mocap body and geom names of the obstacle slots (``envs/scene.py`` builds them).
+OBSTACLE_BODIES = tuple(scene.obstacle_body_name(k) for k in range(N_OBSTACLE_SLOTS))
+OBSTACLE_GEOMS = tuple(scene.obstacle_geom_name(k) for k in range(N_OBSTACLE_SLOTS))
+#: The robot geoms allowed to touch a task's objects (the hand pushing / hooking).
+HAND_GEOMS = frozenset({"hand_geom"})
+#: Clearance between an obstacle's surface and the table, the arm at home, another obstacle or a task's
+#: keep-out volume, m.
+OBSTACLE_CLEARANCE = 0.03
+
+
+# ---- scene ----------------------------------------------------------------------------------------
+
+
+def add_table(spec: mujoco.MjSpec) -> None:
+    """Add the pedestal under the base and the table (geoms ``pedestal``, ``table``) to ``spec``'s world body."""
+    world = spec.worldbody
+    ped_half = 0.5 * PEDESTAL_TOP_Z
+    world.add_geom(
+        name="pedestal", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.10, 0.10, ped_half], pos=[0, 0, ped_half], rgba=[0.4, 0.4, 0.4, 1]
+    )
+    x0, x1, y0, y1 = TABLE_EXTENT
+    half_h = 0.5 * TABLE_TOP_Z
+    world.add_geom(
+        name="table",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[0.5 * (x1 - x0), 0.5 * (y1 - y0), half_h],
+        pos=[0.5 * (x0 + x1), 0.5 * (y0 + y1), half_h],
+        friction=list(TABLE_FRICTION),
+        rgba=[0.6, 0.45, 0.3, 1],
+    )
+
+
+def task_scene_spec(robot: SerialRobot | None, add_task: Callable[[mujoco.MjSpec], None]) -> mujoco.MjSpec:
+    """The arm at :data:`BASE_POS` in ``envs/scene.py``'s scene (floor, lights, sensors, 2 ms), the task's
+    bodies from ``add_task``, and :data:`N_OBSTACLE_SLOTS` parked obstacle slots — the door and block
+    tasks' pure-MuJoCo scenes (the batched envs assemble the same pieces through their hooks)."""
+    spec = scene.robot_scene_spec(robot or jaco2(), BASE_POS)
+    add_task(spec)
+    scene.add_obstacle_slots(spec, N_OBSTACLE_SLOTS, OBSTACLE_RADIUS)
+    return spec
+
+
+# ---- geometry -------------------------------------------------------------------------------------
+
+
+def segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance ``[..., ]`` of ``points [..., 3]`` to the segment ``a b`` (``[3]`` each, or broadcastable ``[..., 3]``)."""
+    ab = b - a
+    t = np.clip(np.sum((points - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(points - (a + t[..., None] * ab), axis=-1)
+
+
+def box_distance(points: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Distance ``[...]`` of ``points [..., 3]`` to an axis-aligned box (0 inside)."""
+    q = np.abs(points - centre) - half
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+
+
+@lru_cache(maxsize=1)
+def _home_capsules() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """End points ``a, b [G, 3]`` (world) and radii ``[G]`` of the Jaco's capsules at its home posture, base at :data:`BASE_POS`."""
+    robot = jaco2()
+    model = robot.model
+    data = mujoco.MjData(model)
+    data.qpos[:] = robot.home
+    mujoco.mj_forward(model, data)
+    a, b, r = [], [], []
+    for g in range(model.ngeom):
+        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE:
+            continue
+        axis = data.geom_xmat[g].reshape(3, 3)[:, 2] * model.geom_size[g, 1]
+        a.append(BASE_POS + data.geom_xpos[g] - axis)
+        b.append(BASE_POS + data.geom_xpos[g] + axis)
+        r.append(model.geom_size[g, 0])
+    return np.array(a), np.array(b), np.array(r)
+
+
+def home_arm_distance(points: np.ndarray) -> np.ndarray:
+    """Distance ``[M]`` (m) of ``points [M, 3]`` (world) to the arm's capsules at ``robot.home`` (base at :data:`BASE_POS`)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    a, b, r = _home_capsules()
+    return (segment_distance(points[:, None, :], a[None], b[None]) - r[None]).min(axis=1)
+
+
+# ---- evaluation obstacles -------------------------------------------------------------------------
+
+
+def workcell_obstacle_ok(centres: np.ndarray) -> np.ndarray:
+    """``[M]`` bool: sphere centres ``[M, 3]`` (radius :data:`OBSTACLE_RADIUS`) whose spheres keep
+    :data:`OBSTACLE_CLEARANCE` above the table top and from the arm at home — the keep-out every task shares."""
+    centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    r = OBSTACLE_RADIUS
+    ok = centres[:, 2] - r >= TABLE_TOP_Z + OBSTACLE_CLEARANCE
+    ok &= home_arm_distance(centres) >= r + OBSTACLE_CLEARANCE
+    return ok
+
+
+def rejection_sample(
+    rng: np.random.Generator,
+    volume: np.ndarray,
+    n: int,
+    keep: Callable[[np.ndarray], np.ndarray],
+    max_tries: int = 10_000,
+) -> np.ndarray:
+    """``n`` sphere centres ``[n, 3]`` drawn uniformly in ``volume`` (``[[lo], [hi]]``) where ``keep(centres [M,3]) → [M] bool``
+    holds and every pair is ≥ ``2 r + clearance`` apart. Candidates are drawn in batches of 64.
+
+    Raises ``RuntimeError`` if ``max_tries`` candidates gave no solution (a mis-specified volume).
+    """
+    chosen: list[np.ndarray] = []
+    tried = 0
+    while len(chosen) < n:
+        if tried >= max_tries:
+            raise RuntimeError(f"rejection_sample: no valid obstacle position in {max_tries} candidates; check the volume")
+        cand = rng.uniform(volume[0], volume[1], size=(64, 3))
+        tried += len(cand)
+        for c in cand[keep(cand)]:
+            if all(np.linalg.norm(c - o) >= 2 * OBSTACLE_RADIUS + OBSTACLE_CLEARANCE for o in chosen):
+                chosen.append(c)
+                if len(chosen) == n:
+                    break
+    return np.array(chosen).reshape(n, 3)
