@@ -1,10 +1,15 @@
 """MuJoCo tasks with the Jaco 2 as batched TorchRL environments.
 
 * :class:`JacoBatchedEnv` — the base env: N MuJoCo simulations, torque actions, controller state,
-  obstacles, safety events, partial resets (``envs/base.py``);
-* :class:`TrajFollowEnv` — the VICES trajectory-following task (``envs/traj_follow.py``);
-* :class:`DoorEnv` — door opening (``envs/door_env.py``, pieces in ``envs/door.py``);
-* :class:`BlockEnv` — block pushing (``envs/block_env.py``, pieces in ``envs/block.py``);
+  obstacles, partial resets, the batched stepping and reset loop (``envs/base.py``), with its parts:
+  the per-tick state gather (``envs/gather.py``), the safety-event monitor (``envs/safety.py``) and
+  the output TensorDict layout and specs (``envs/layout.py``);
+* one module of pure scene / reward / observation maths and one env module per task:
+  :class:`TrajFollowEnv` — trajectory following (``envs/traj.py``, ``envs/traj_env.py``; also importable
+  from ``envs/traj_follow.py``); :class:`DoorEnv` — door opening (``envs/door.py``, ``envs/door_env.py``);
+  :class:`BlockEnv` — block pushing (``envs/block.py``, ``envs/block_env.py``);
+* :mod:`envs.workcell` — the table-top work cell the door and block tasks share (table, obstacle slots,
+  obstacle keep-out and rejection sampling, geometry);
 * :mod:`envs.scene` — scene-building helpers (floor, lights, mocap obstacle and marker slots, sensors).
 """
 
@@ -12,6 +17,6 @@ from envs import gym_envs, scene  # noqa: F401  (importing gym_envs registers th
 from envs.base import ArmState, JacoBatchedEnv
 from envs.block_env import BlockEnv
 from envs.door_env import DoorEnv
-from envs.traj_follow import TrajFollowEnv
+from envs.traj_env import TrajFollowEnv
 
 __all__ = ["ArmState", "BlockEnv", "DoorEnv", "JacoBatchedEnv", "TrajFollowEnv", "scene"]

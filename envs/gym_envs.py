@@ -10,7 +10,7 @@
 Ids and tasks (extra ``gym.make`` keyword arguments go to the task's constructor, e.g. ``eval_obstacles``,
 ``max_ticks``, ``substeps``, ``terminate_on_collision``):
 
-* ``rmp_torch/JacoTrajFollow-v0`` — :class:`envs.traj_follow.TrajFollowEnv`;
+* ``rmp_torch/JacoTrajFollow-v0`` — :class:`envs.traj_env.TrajFollowEnv`;
 * ``rmp_torch/JacoDoorOpen-v0`` — ``envs.door_env:DoorEnv``;
 * ``rmp_torch/JacoBlockPush-v0`` — ``envs.block_env:BlockEnv``.
 
@@ -76,7 +76,7 @@ class JacoGymEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 500}
     #: the batched task, a class or ``"module:Class"`` (imported when the env is made)
-    task: str | type = "envs.traj_follow:TrajFollowEnv"
+    task: str | type = "envs.traj_env:TrajFollowEnv"
 
     def __init__(
         self,
@@ -179,9 +179,9 @@ class JacoGymEnv(gymnasium.Env):
 
 
 class JacoTrajFollowEnv(JacoGymEnv):
-    """``rmp_torch/JacoTrajFollow-v0``: :class:`envs.traj_follow.TrajFollowEnv` as a gymnasium env."""
+    """``rmp_torch/JacoTrajFollow-v0``: :class:`envs.traj_env.TrajFollowEnv` as a gymnasium env."""
 
-    task = "envs.traj_follow:TrajFollowEnv"
+    task = "envs.traj_env:TrajFollowEnv"
 
 
 class JacoDoorOpenEnv(JacoGymEnv):

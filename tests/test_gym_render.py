@@ -29,7 +29,7 @@ from rmp_torch.robots import jaco2  # noqa: E402
 Image = pytest.importorskip("PIL.Image", reason="Pillow reads the GIFs back (it comes with matplotlib, a pytorch-kinematics dependency)")
 
 TRAJ = "rmp_torch/JacoTrajFollow-v0"
-TASK_MODULES = {TRAJ: "envs.traj_follow", "rmp_torch/JacoDoorOpen-v0": "envs.door_env", "rmp_torch/JacoBlockPush-v0": "envs.block_env"}
+TASK_MODULES = {TRAJ: "envs.traj_env", "rmp_torch/JacoDoorOpen-v0": "envs.door_env", "rmp_torch/JacoBlockPush-v0": "envs.block_env"}
 #: check_env's advice that holds by design: torques in N·m (not [-1, 1]) and unbounded observation vectors
 EXPECTED_WARNINGS = ("symmetric and normalized space", "minimum value is -infinity", "maximum value is infinity")
 
