@@ -35,8 +35,10 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
-BOOL_KEYS = ("done", "terminated", "truncated", ("safety", "collision"), ("safety", "joint_limit"), ("safety", "diverged"))
-INT_KEYS = (("safety", "collision_count"), ("safety", "joint_limit_count"))
+from rmp_torch.schema import OBSTACLES, ROBOT_STATE, SAFETY, Field
+
+BOOL_KEYS = ("done", "terminated", "truncated", *[f.key for f in SAFETY if f.dtype == "bool"])
+INT_KEYS = tuple(f.key for f in SAFETY if f.dtype == "int64")
 
 
 class Layout:
@@ -74,31 +76,12 @@ class Layout:
 
 
 def float_fields(observation_size: int, dof: int, s: int, p: int) -> list[tuple[object, tuple[int, ...]]]:
-    """The float outputs, in buffer order: key and per-env shape (``S`` sphere slots, ``P`` plane slots)."""
-    return [
-        ("observation", (observation_size,)),
-        # q, qd, ee_position in sensordata order: one block copy per tick
-        (("robot", "q"), (dof,)),
-        (("robot", "qd"), (dof,)),
-        (("robot", "ee_position"), (3,)),
-        (("robot", "bias"), (dof,)),
-        (("robot", "mass_matrix"), (dof, dof)),
-        (("robot", "ee_rotation"), (3, 3)),
-        (("robot", "base_position"), (3,)),
-        (("robot", "base_rotation"), (3, 3)),
-        (("obstacles", "sphere_centers"), (s, 3)),
-        (("obstacles", "sphere_radii"), (s,)),
-        (("obstacles", "sphere_mask"), (s,)),
-        (("obstacles", "plane_points"), (p, 3)),
-        (("obstacles", "plane_normals"), (p, 3)),
-        (("obstacles", "plane_mask"), (p,)),
-        (("obstacles", "plane_hand_contact"), (p,)),
-        (("obstacles", "plane_velocities"), (p, 3)),
-        (("obstacles", "plane_angular_velocities"), (p, 3)),
-        (("safety", "collision_force"), (1,)),
-        (("safety", "max_collision_force"), (1,)),
-        ("reward", (1,)),
-    ]
+    """The float outputs, in buffer order: key and per-env shape (``S`` sphere slots, ``P`` plane slots).
+
+    The robot, obstacle and safety entries are the float fields of :mod:`rmp_torch.schema`, in its order (q, qd,
+    ee_position first: they sit in that order in MuJoCo's sensordata, one block copy per tick)."""
+    declared = [f for f in (*ROBOT_STATE, *OBSTACLES, *SAFETY) if f.dtype == "float"]
+    return [("observation", (observation_size,)), *[(f.key, f.shape_for(dof, s, p)) for f in declared], ("reward", (1,))]
 
 
 class Outputs:
@@ -155,47 +138,21 @@ def build_specs(
     def flag() -> Categorical:
         return Categorical(2, shape=(n, 1), dtype=torch.bool, device=device)
 
-    def mask(k: int) -> Bounded:
-        return Bounded(0.0, 1.0, shape=(n, k), dtype=dtype, device=device)
-
     def counter() -> Unbounded:
         return Unbounded(shape=(n, 1), dtype=torch.int64, device=device)
 
-    robot = Composite(
-        q=box(dof),
-        qd=box(dof),
-        mass_matrix=box(dof, dof),
-        bias=box(dof),
-        ee_position=box(3),
-        ee_rotation=box(3, 3),
-        base_position=box(3),
-        base_rotation=box(3, 3),
-        shape=shape,
-        device=device,
-    )
-    obstacles = Composite(
-        sphere_centers=box(s, 3),
-        sphere_radii=box(s),
-        sphere_mask=mask(s),
-        plane_points=box(p, 3),
-        plane_normals=box(p, 3),
-        plane_mask=mask(p),
-        plane_hand_contact=mask(p),
-        plane_velocities=box(p, 3),
-        plane_angular_velocities=box(p, 3),
-        shape=shape,
-        device=device,
-    )
-    safety = Composite(
-        collision=flag(),
-        joint_limit=flag(),
-        diverged=flag(),
-        collision_force=box(1),
-        max_collision_force=box(1),
-        collision_count=counter(),
-        joint_limit_count=counter(),
-        shape=shape,
-        device=device,
+    def declared(field: Field) -> Unbounded | Bounded | Categorical:
+        dims = field.shape_for(dof, s, p)
+        if field.dtype == "bool":
+            return flag()
+        if field.dtype == "int64":
+            return counter()
+        if field.bounds is not None:
+            return Bounded(*field.bounds, shape=(n, *dims), dtype=dtype, device=device)
+        return box(*dims)
+
+    robot, obstacles, safety = (
+        Composite({f.name: declared(f) for f in fields}, shape=shape, device=device) for fields in (ROBOT_STATE, OBSTACLES, SAFETY)
     )
     observation_spec = Composite(
         observation=box(observation_size), robot=robot, obstacles=obstacles, safety=safety, shape=shape, device=device

@@ -41,6 +41,7 @@ class Field:
     doc: str
     frame: str = "world"
     optional: bool = False
+    bounds: tuple[float, float] | None = None  # the value range a spec declares (masks: 0/1)
 
     @property
     def key(self) -> tuple[str, str]:
@@ -68,11 +69,13 @@ ROBOT_STATE: tuple[Field, ...] = (
 OBSTACLES: tuple[Field, ...] = (
     Field(OBSTACLES_GROUP, "sphere_centers", ("S", 3), "float", "m", "obstacle sphere centres"),
     Field(OBSTACLES_GROUP, "sphere_radii", ("S",), "float", "m", "obstacle sphere radii"),
-    Field(OBSTACLES_GROUP, "sphere_mask", ("S",), "float", "", "1 for a live sphere slot"),
+    Field(OBSTACLES_GROUP, "sphere_mask", ("S",), "float", "", "1 for a live sphere slot", bounds=(0.0, 1.0)),
     Field(OBSTACLES_GROUP, "plane_points", ("P", 3), "float", "m", "a point on each plane"),
     Field(OBSTACLES_GROUP, "plane_normals", ("P", 3), "float", "", "unit normals, pointing to the free side"),
-    Field(OBSTACLES_GROUP, "plane_mask", ("P",), "float", "", "1 for a live plane slot"),
-    Field(OBSTACLES_GROUP, "plane_hand_contact", ("P",), "float", "", "1 where the hand may touch the plane", optional=True),
+    Field(OBSTACLES_GROUP, "plane_mask", ("P",), "float", "", "1 for a live plane slot", bounds=(0.0, 1.0)),
+    Field(
+        OBSTACLES_GROUP, "plane_hand_contact", ("P",), "float", "", "1 where the hand may touch the plane", optional=True, bounds=(0.0, 1.0)
+    ),
     Field(OBSTACLES_GROUP, "plane_velocities", ("P", 3), "float", "m/s", "velocity of each plane's point", optional=True),
     Field(OBSTACLES_GROUP, "plane_angular_velocities", ("P", 3), "float", "rad/s", "each plane's angular velocity", optional=True),
 )
