@@ -70,6 +70,7 @@ OBSTACLES: tuple[Field, ...] = (
     Field(OBSTACLES_GROUP, "sphere_centers", ("S", 3), "float", "m", "obstacle sphere centres"),
     Field(OBSTACLES_GROUP, "sphere_radii", ("S",), "float", "m", "obstacle sphere radii"),
     Field(OBSTACLES_GROUP, "sphere_mask", ("S",), "float", "", "1 for a live sphere slot", bounds=(0.0, 1.0)),
+    Field(OBSTACLES_GROUP, "sphere_velocities", ("S", 3), "float", "m/s", "sphere centre velocities", optional=True),
     Field(OBSTACLES_GROUP, "plane_points", ("P", 3), "float", "m", "a point on each plane"),
     Field(OBSTACLES_GROUP, "plane_normals", ("P", 3), "float", "", "unit normals, pointing to the free side"),
     Field(OBSTACLES_GROUP, "plane_mask", ("P",), "float", "", "1 for a live plane slot", bounds=(0.0, 1.0)),
