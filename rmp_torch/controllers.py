@@ -36,10 +36,11 @@ from rmp_torch.checks import check_tensor, require_key
 from rmp_torch.kinematics import SerialKinematics, link_orientation, points_on_links
 from rmp_torch.leaves import critical_damping, orientation_error
 from rmp_torch.robots.serial_robot import SerialRobot
-from rmp_torch.scenes import STIFFNESS_RANGE
 from rmp_torch.tree import RMPTree
 from rmp_torch.vec import axis_angle_to_matrix
 
+#: VICES stiffness range, 1/s² (Martín-Martín et al. 2019; docs/modelling.md, VICES).
+STIFFNESS_RANGE = (10.0, 300.0)
 #: Action bounds per agent step (VICES; docs/modelling.md, VICES): Δp ±0.05 m, Δr ±0.2 rad.
 POSITION_SCALE = 0.05
 ROTATION_SCALE = 0.2

@@ -10,12 +10,10 @@ import math
 import torch
 from torch import Tensor
 
+from rmp_torch.controllers import STIFFNESS_RANGE
 from rmp_torch.kinematics import SerialKinematics, points_on_links
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.vec import axis_angle_to_matrix
-
-#: VICES stiffness range, 1/s² (Martín-Martín et al. 2019; docs/modelling.md, VICES).
-STIFFNESS_RANGE = (10.0, 300.0)
 
 
 def random_rotation(batch: int, generator: torch.Generator, dtype: torch.dtype = torch.float32) -> Tensor:

@@ -39,7 +39,6 @@ agent's actions, not torques.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -50,58 +49,43 @@ from torchrl.envs.batched_envs import BatchedEnvBase
 from torchrl.envs.transforms import Compose
 
 from rmp_torch.checks import check_tensor
-from rmp_torch.controllers import (
-    NULL_STIFFNESS,
-    POSITION_SCALE,
-    ROTATION_SCALE,
-    SINGULAR_CUTOFF,
-    clip_torques,
-    goal_command,
-    inverse_dynamics_torque,
-    vices_terms_from_state,
+from rmp_torch.control import (
+    ACCELERATION_NAME,
+    GOAL_NAMES,
+    METRIC_NAMES,
+    Controller,
+    InverseDynamicsController,
+    RMPVICESController,
+    VICESCommandController,
+    VICESController,
 )
-from rmp_torch.kinematics import SerialKinematics
+from rmp_torch.control import VICES_ACTION_SIZE as VICES_ACTION_SIZE  # re-exported
+from rmp_torch.controllers import (
+    clip_torques,
+)
 from rmp_torch.metric import (
     COLLISION_SCALE,
-    COLLISION_SCALE_KEY,
     DIAGONAL_SCALE,
-    METRIC_ACTION_SIZE,
-    METRIC_POSITION_KEY,
-    METRIC_ROTATION_KEY,
     OFF_DIAGONAL_SCALE,
-    scale_metric_action,
 )
-from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
-from rmp_torch.scenes import STIFFNESS_RANGE
-from rmp_torch.schema import OBSTACLE_KEYS, OPTIONAL_OBSTACLE_KEYS, ROBOT_KEYS, tree_context
+from rmp_torch.schema import CONTROLLER, OBSTACLE_KEYS, OPTIONAL_OBSTACLE_KEYS, ROBOT_KEYS
 from rmp_torch.tree import RMPTree
 from rmp_torch.tree_config import DEFAULT_TREE_OPTIONS as DEFAULT_TREE_OPTIONS  # re-exported: its historic home
-from rmp_torch.tree_config import RMPVICESTreeConfig, default_tree_config
+from rmp_torch.tree_config import RMPVICESTreeConfig
 
 #: The held command, written by a controller on the first tick of an agent step.
-GOAL_KEYS = (
-    ("controller", "goal_position"),
-    ("controller", "goal_rotation"),
-    ("controller", "stiffness_position"),
-    ("controller", "stiffness_rotation"),
-)
+GOAL_KEYS = tuple((CONTROLLER, name) for name in GOAL_NAMES)
 #: The held metrics of ``RMPVICESTransform(learn_metric=True)`` (absent otherwise).
-METRIC_KEYS = (
-    ("controller", METRIC_POSITION_KEY),
-    ("controller", METRIC_ROTATION_KEY),
-    ("controller", COLLISION_SCALE_KEY),
-)
-#: The held joint acceleration of an inverse-dynamics controller (``trainers.structured``; absent otherwise).
-HELD_ACCELERATION_KEY = ("controller", "joint_acceleration")
+METRIC_KEYS = tuple((CONTROLLER, name) for name in METRIC_NAMES)
+#: The held joint acceleration of :class:`InverseDynamicsTransform` (absent otherwise).
+HELD_ACCELERATION_KEY = (CONTROLLER, ACCELERATION_NAME)
 #: Optional held entries that :class:`AgentRateTransform` carries to later ticks when a controller wrote them.
 EXTRA_HELD_KEYS = (*METRIC_KEYS, HELD_ACCELERATION_KEY)
 CLIPPED_KEY = ("controller", "clipped_fraction")
 #: A caller's partial-step mask, kept by :class:`AgentRateTransform` for its later ticks.
 _CALLER_STEP_KEY = "_agent_rate_step"
-#: Size of the agent's VICES action (docs/maths.md §6).
-VICES_ACTION_SIZE = 12
 
 _ROBOT_KEYS = ROBOT_KEYS
 
@@ -114,61 +98,80 @@ def _get(tensordict: TensorDictBase, key: tuple[str, ...] | str, user: str) -> T
 
 
 class ControllerTransform(Transform):
-    """Base of the VICES-command controllers: agent action ``[*B, 12]`` → torques ``[*B, n]``.
+    """TorchRL glue of a :class:`rmp_torch.control.Controller`: the agent's action → joint torques, in an env.
 
-    Subclasses implement :meth:`torques` (state and held command → unclipped torques).
+    On the first tick of an agent step the controller's :meth:`~rmp_torch.control.Controller.command` is written
+    under ``"controller"`` (:attr:`command_keys`); on every tick :meth:`~rmp_torch.control.Controller.torques` of
+    the state and that held command, clipped to the robot's torque limits, replaces the action (the clipped share in
+    ``("controller", "clipped_fraction")``).  Subclasses name their controller class (:attr:`controller_class`).
 
     Args:
         robot: the robot (default :func:`rmp_torch.robots.jaco2`); its MJCF gives the torque limits.
+        controller: a ready controller (then ``robot`` and the controller options are not used).
         action_key: the action entry (agent side and env side).
         robot_key, obstacles_key: sub-tensordicts holding the controller's state.
         compute_dtype: dtype of the controller's arithmetic (``None``: the state's dtype); torques are
             cast back to the state's dtype.
-        position_scale, rotation_scale, stiffness_range: the action scaling (docs/maths.md §6).
+        controller_options: the controller class's keyword arguments (e.g. ``position_scale``, ``rotation_scale``,
+            ``stiffness_range``: the action scaling, docs/maths.md §6).
     """
 
     invertible = True
-    #: trailing size of the agent's action
-    action_size: int = VICES_ACTION_SIZE
-    #: the held command entries written on the first tick of an agent step (the first one present in the
-    #: tensordict marks a later tick of a held step)
-    command_keys: tuple[tuple[str, str], ...] = GOAL_KEYS
-    #: what the agent's action is, for error messages
-    action_label: str = "VICES action"
+    controller_class: type[Controller] = VICESCommandController
 
     def __init__(
         self,
         robot: SerialRobot | None = None,
         *,
+        controller: Controller | None = None,
         action_key: str = "action",
         robot_key: str = "robot",
         obstacles_key: str = "obstacles",
         compute_dtype: torch.dtype | None = None,
-        position_scale: float = POSITION_SCALE,
-        rotation_scale: float = ROTATION_SCALE,
-        stiffness_range: tuple[float, float] = STIFFNESS_RANGE,
+        **controller_options: object,
     ) -> None:
         super().__init__(in_keys=[], out_keys=[], in_keys_inv=[action_key], out_keys_inv=[action_key])
-        self.robot = robot if robot is not None else jaco2()
+        if controller is None:
+            controller = self.controller_class(robot if robot is not None else jaco2(), **controller_options)
+        elif controller_options:
+            raise TypeError(f"{type(self).__name__}: options {sorted(controller_options)} beside a ready controller")
+        self.controller = controller
         self.action_key = action_key
         self.robot_key, self.obstacles_key = robot_key, obstacles_key
         self.compute_dtype = compute_dtype
-        self.position_scale, self.rotation_scale = position_scale, rotation_scale
-        self.stiffness_range = stiffness_range
         self._warned_buffer = False
-        # built once (float64, exact): each tick only casts it to the torques' dtype and device
-        self._torque_limits = torch.as_tensor(self.robot.torque_limits, dtype=torch.float64)
 
     # ---- the controller ------------------------------------------------------------------------
+    @property
+    def robot(self) -> SerialRobot:
+        return self.controller.robot
+
+    @property
+    def action_size(self) -> int:
+        """Trailing size of the agent's action."""
+        return self.controller.action_size
+
+    @property
+    def action_label(self) -> str:
+        return self.controller.action_label
+
+    @property
+    def command_keys(self) -> tuple[tuple[str, str], ...]:
+        """The held command entries written on the first tick of an agent step (the first one present in the
+        tensordict marks a later tick of a held step)."""
+        return tuple((CONTROLLER, name) for name in self.controller.command_names)
+
     def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
-        """Unclipped torques ``[*B, n]`` from ``state`` (the ``("robot", …)`` / ``("obstacles", …)``
-        entries, compute dtype) and the held ``command`` (``goal_position``, ``goal_rotation``,
-        ``stiffness_position``, ``stiffness_rotation``)."""
-        raise NotImplementedError
+        """Unclipped torques ``[*B, n]`` (:meth:`rmp_torch.control.Controller.torques`)."""
+        return self.controller.torques(state, command)
 
     def needs_obstacles(self) -> bool:
         """Whether :meth:`torques` reads the ``("obstacles", …)`` entries."""
-        return False
+        return self.controller.needs_obstacles()
+
+    def command_from_action(self, action: Tensor, state: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The held command of one agent step (:meth:`rmp_torch.control.Controller.command`)."""
+        return self.controller.command(action, state)
 
     # ---- TorchRL plumbing ----------------------------------------------------------------------
     def _in_replay_buffer(self) -> bool:
@@ -194,13 +197,6 @@ class ControllerTransform(Transform):
         dtype = self.compute_dtype or state["q"].dtype
         return {k: v.to(dtype) for k, v in state.items()}
 
-    def command_from_action(self, action: Tensor, state: dict[str, Tensor]) -> dict[str, Tensor]:
-        """The held command of one agent step: goal pose from the current EE pose and ``action [*B, 12]``
-        (:func:`rmp_torch.controllers.goal_command`), keyed by the last part of :attr:`command_keys`."""
-        return goal_command(
-            action, state["ee_position"], state["ee_rotation"], self.position_scale, self.rotation_scale, self.stiffness_range
-        )
-
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self._in_replay_buffer():
             if not self._warned_buffer:
@@ -218,7 +214,7 @@ class ControllerTransform(Transform):
             for key in self.command_keys:
                 tensordict.set(key, command[key[-1]])
         torque = self.torques(state, command)
-        clipped, fraction = clip_torques(torque, self._torque_limits.to(torque))
+        clipped, fraction = clip_torques(torque, self.controller.torque_limits.to(torque))
         tensordict.set(self.action_key, clipped.to(out_dtype))
         tensordict.set(CLIPPED_KEY, fraction[..., None].to(out_dtype))
         return tensordict
@@ -258,43 +254,17 @@ class ControllerTransform(Transform):
 
 
 class VICESTransform(ControllerTransform):
-    """VICES (docs/maths.md §5): operational-space impedance control with a null-space posture term.
+    """VICES (docs/maths.md §5) in an env: :class:`rmp_torch.control.VICESController`.
 
-    ``τ = J_pᵀ Λ_pos F + J_ωᵀ Λ_ori Mr + τ_null + b`` (:func:`rmp_torch.controllers.vices_torques`),
-    EE kinematics from pytorch-kinematics, ``M`` and ``b`` from the env.  ``posture`` (default the
-    robot's home) is the null-space target; the other keywords go to :class:`ControllerTransform`.
+    Keywords: the controller's (``posture``, ``null_stiffness``, ``cutoff``, ``uncouple_pos_ori``, the action
+    scaling) and :class:`ControllerTransform`'s.
     """
 
-    def __init__(
-        self,
-        robot: SerialRobot | None = None,
-        *,
-        posture: Sequence[float] | Tensor | None = None,
-        null_stiffness: float = NULL_STIFFNESS,
-        cutoff: float = SINGULAR_CUTOFF,
-        uncouple_pos_ori: bool = True,
-        **kwargs: object,
-    ) -> None:
-        super().__init__(robot, **kwargs)
-        self.posture = torch.as_tensor(self.robot.home if posture is None else posture, dtype=torch.float64)
-        self.null_stiffness, self.cutoff, self.uncouple_pos_ori = null_stiffness, cutoff, uncouple_pos_ori
-        self._kin = SerialKinematics(self.robot)
+    controller_class = VICESController
 
-    def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
-        terms = vices_terms_from_state(
-            self.robot,
-            state,
-            command["goal_position"],
-            command["goal_rotation"],
-            command["stiffness_position"],
-            command["stiffness_rotation"],
-            self.posture.to(state["q"]),
-            self._kin,
-            null_stiffness=self.null_stiffness,
-            cutoff=self.cutoff,
-            uncouple_pos_ori=self.uncouple_pos_ori,
-        )
-        return terms.torque
+    @property
+    def posture(self) -> Tensor:
+        return self.controller.posture
 
 
 class RMPVICESTransform(ControllerTransform):
@@ -306,6 +276,8 @@ class RMPVICESTransform(ControllerTransform):
     ``metric_scales = (s_d, s_o, s_c)``).  The metrics are held over the agent step with the goal.  At
     metric parameters 0 the metrics are the paper's (``I₃``, scale 1) and the torques equal those of
     the fixed-metric transform (``tests/test_metric.py``).
+
+    The controller is :class:`rmp_torch.control.RMPVICESController`.
 
     Args:
         robot: see :class:`ControllerTransform`.
@@ -322,6 +294,8 @@ class RMPVICESTransform(ControllerTransform):
         kwargs: :class:`ControllerTransform` options.
     """
 
+    controller_class = RMPVICESController
+
     def __init__(
         self,
         robot: SerialRobot | None = None,
@@ -333,37 +307,54 @@ class RMPVICESTransform(ControllerTransform):
         compile_tree: bool = False,
         **kwargs: object,
     ) -> None:
-        super().__init__(robot, **kwargs)
-        self.learn_metric = bool(learn_metric)
-        self.metric_scales = tuple(float(v) for v in metric_scales)
-        if self.learn_metric:
-            self.action_size = VICES_ACTION_SIZE + METRIC_ACTION_SIZE
-            self.command_keys = GOAL_KEYS + METRIC_KEYS
-        if tree is None:
-            config = default_tree_config(tree_options)
-            if self.learn_metric:
-                config = config.replace(learned_metric=True)
-            tree = build_rmp_vices_tree(self.robot, config)
-        if self.learn_metric and not {METRIC_POSITION_KEY, METRIC_ROTATION_KEY, COLLISION_SCALE_KEY} <= set(tree.context_spec()[0]):
-            # the tree would silently ignore the metric part of the action
-            raise ValueError("RMPVICESTransform(learn_metric=True) needs a tree built with build_rmp_vices_tree(..., learned_metric=True)")
-        self.tree = tree.compile_core() if compile_tree else tree
+        options = {"tree": tree, "tree_config": tree_options, "learn_metric": learn_metric, "metric_scales": metric_scales}
+        options["compile_tree"] = compile_tree
+        if kwargs.get("controller") is not None:  # a ready controller carries its own tree
+            options = {}
+        super().__init__(robot, **options, **kwargs)
 
-    def needs_obstacles(self) -> bool:
-        return True
+    @property
+    def tree(self) -> RMPTree:
+        return self.controller.tree
 
-    def command_from_action(self, action: Tensor, state: dict[str, Tensor]) -> dict[str, Tensor]:
-        """The held command: the VICES part as :class:`ControllerTransform`, plus the metrics with ``learn_metric``."""
-        if not self.learn_metric:
-            return super().command_from_action(action, state)
-        command = super().command_from_action(action[..., :VICES_ACTION_SIZE], state)
-        metrics = scale_metric_action(action[..., VICES_ACTION_SIZE:].to(state["q"].dtype), *self.metric_scales)
-        command.update(metrics.as_context())
-        return command
+    @property
+    def learn_metric(self) -> bool:
+        return self.controller.learn_metric
 
-    def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
-        qdd = self.tree(state["q"], state["qd"], tree_context(state, command)).qdd
-        return inverse_dynamics_torque(state["mass_matrix"], qdd, state["bias"])
+    @property
+    def metric_scales(self) -> tuple[float, ...]:
+        return self.controller.metric_scales
+
+
+class InverseDynamicsTransform(ControllerTransform):
+    """Env transform: the agent's joint acceleration ``"action" [*B, n]`` (rad/s²) → torques ``τ = M_q q̈ + b``
+    (:class:`rmp_torch.control.InverseDynamicsController`).
+
+    ``M_q`` (``("robot", "mass_matrix")``) and ``b`` (``("robot", "bias")``: Coriolis, centrifugal and gravity)
+    come from the tensordict's current state; torques are clipped to the robot's limits and the clipped share
+    is reported in ``("controller", "clipped_fraction")`` as for the VICES controllers.  On the first tick of an
+    agent step ``q̈`` is written to :data:`HELD_ACCELERATION_KEY`; with :class:`AgentRateTransform` later ticks
+    reuse it and recompute ``τ`` from their own state.  Put it first in the ``Compose``; in a replay buffer it is
+    the identity (:class:`ControllerTransform`).  A policy with the RMP tree inside it (``trainers.structured``)
+    is what produces such an action.
+    """
+
+    controller_class = InverseDynamicsController
+
+    def __init__(self, robot: SerialRobot | None = None, *, action_key: str = "action", robot_key: str = "robot") -> None:
+        super().__init__(robot, action_key=action_key, robot_key=robot_key)
+
+    def _read_state(self, tensordict: TensorDictBase) -> dict[str, Tensor]:
+        robot = tensordict.get(self.robot_key, None)
+        if robot is None or robot.get("mass_matrix", None) is None or robot.get("bias", None) is None:
+            raise KeyError(f"InverseDynamicsTransform needs ('{self.robot_key}', 'mass_matrix') and ('{self.robot_key}', 'bias')")
+        # q only sets the dtypes (ControllerTransform holds the command and writes the torques in q's dtype)
+        return {k: robot.get(k) for k in ("q", "mass_matrix", "bias")}
+
+    def transform_action_spec(self, action_spec: Composite) -> Composite:
+        torque_spec = action_spec[self.action_key]
+        action_spec[self.action_key] = Unbounded(shape=torque_spec.shape, dtype=torque_spec.dtype, device=torque_spec.device)
+        return action_spec
 
 
 class AgentRateTransform(Transform):

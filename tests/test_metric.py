@@ -29,11 +29,10 @@ from envs.traj_follow import TrajFollowEnv
 from rmp_torch.leaves import CollisionDamper, ImpedanceAttractor, OrientationAttractor
 from rmp_torch.metric import COLLISION_SCALE, DIAGONAL_SCALE, OFF_DIAGONAL_SCALE, scale_metric_action, spd_metric
 from rmp_torch.state import TaskState
-from rmp_torch.transforms import CLIPPED_KEY, GOAL_KEYS, AgentRateTransform, RMPVICESTransform
+from rmp_torch.transforms import CLIPPED_KEY, GOAL_KEYS, AgentRateTransform, InverseDynamicsTransform, RMPVICESTransform
 from rmp_torch.tree import leaf_blocks
 from trainers.structured import (
     METRIC_KEY,
-    InverseDynamicsTransform,
     MetricShapedNormal,
     StructuredRMPPolicy,
     make_structured_actor,

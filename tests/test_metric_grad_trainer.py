@@ -24,9 +24,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tree_torques import tree_context
 
 from envs.door_env import DoorEnv
-from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE, goal_command
+from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE, STIFFNESS_RANGE, goal_command
 from rmp_torch.metric import scale_metric_action
-from rmp_torch.scenes import STIFFNESS_RANGE
+from rmp_torch.transforms import InverseDynamicsTransform
 from trainers.checkpoint import load_checkpoint
 from trainers.cli import main
 from trainers.config import ConfigError, compose_config, validate_train_config
@@ -35,7 +35,7 @@ from trainers.evaluate import load_policy
 from trainers.logs import read_scalar
 from trainers.models import build_actor, make_critic
 from trainers.ppo import PPO_KEYS, PPOTrainer, ppo_keys
-from trainers.structured import METRIC_KEY, POLICY_IN_KEYS, InverseDynamicsTransform, MetricShapedNormal, StructuredRMPPolicy
+from trainers.structured import METRIC_KEY, POLICY_IN_KEYS, MetricShapedNormal, StructuredRMPPolicy
 
 TINY = ["task=door", "controller=rmp_vices_metric_grad", "env.num_envs=2", "env.episode_steps=4", "env.ticks=2"]
 TINY += ["collector.frames_per_batch=8", "collector.batches=2", "loss.mini_batch_size=4", "loss.ppo_epochs=2"]

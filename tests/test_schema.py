@@ -93,6 +93,12 @@ robot = rmp_torch.robots.jaco2()
 q, qd, ctx = random_context(robot, 3, torch.Generator().manual_seed(0))
 qdd = rmp_torch.build_rmp_vices_tree(robot, rmp_torch.DEFAULT_TREE_CONFIG)(q, qd, ctx).qdd
 assert qdd.shape == (3, 7) and bool(torch.isfinite(qdd).all())
+from rmp_torch.control import RMPVICESController
+controller = RMPVICESController(robot)
+state = {"q": q, "qd": qd, "mass_matrix": torch.eye(7).expand(3, 7, 7), "bias": torch.zeros(3, 7), **ctx}
+state.update(controller.end_effector(state))
+tau, clipped = controller.clipped_torques(state, controller.command(torch.zeros(3, 12), state))
+assert tau.shape == (3, 7) and bool(torch.isfinite(tau).all())
 assert 'torchrl' not in sys.modules
 try:
     rmp_torch.RMPVICESTransform

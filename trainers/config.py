@@ -35,7 +35,7 @@ CONFIG_DIR = Path(os.environ.get("RMP_VICES_CONFIG_DIR", Path(__file__).resolve(
 TASKS = ("traj", "door", "block")
 CONTROLLERS = ("vices", "rmp_vices", "rmp_vices_metric_action", "rmp_vices_metric_grad")
 #: The transform each controller config builds (``controller.kind``; default: its name).  ``inverse_dynamics``
-#: (``trainers.structured.InverseDynamicsTransform``) takes a joint acceleration from the agent; it pairs with the
+#: (``rmp_torch.transforms.InverseDynamicsTransform``) takes a joint acceleration from the agent; it pairs with the
 #: structured actor (the RMP tree inside the policy), the only actor that produces one.
 INVERSE_DYNAMICS = "inverse_dynamics"
 CONTROLLER_KINDS = ("vices", "rmp_vices", INVERSE_DYNAMICS)
@@ -219,7 +219,8 @@ def _validate_controller(cfg: DictConfig) -> None:
         if policy is not None:  # silently ignored otherwise: the MLP actor is configured by 'model'
             raise ConfigError(f"'controller.policy' is only read by controller.kind={INVERSE_DYNAMICS!r} (this is {kind!r})")
         return
-    from trainers.structured import NOISE_TYPES, InverseDynamicsTransform, StructuredRMPPolicy
+    from rmp_torch.transforms import InverseDynamicsTransform
+    from trainers.structured import NOISE_TYPES, StructuredRMPPolicy
 
     # InverseDynamicsTransform passes only action_key / robot_key to ControllerTransform: its own signature is the list
     _check_kwargs("controller.kwargs", cfg.controller.kwargs, [InverseDynamicsTransform.__init__])

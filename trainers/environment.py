@@ -8,7 +8,7 @@
                            RewardSum(), StepCounter()))
 
 ``Controller`` is ``controller.kind``'s transform: ``VICESTransform``, ``RMPVICESTransform`` or, for
-``inverse_dynamics`` (controller ``rmp_vices_metric_grad``), ``trainers.structured.InverseDynamicsTransform``
+``inverse_dynamics`` (controller ``rmp_vices_metric_grad``), ``rmp_torch.transforms.InverseDynamicsTransform``
 (the agent's action is a joint acceleration, held over the agent step by ``AgentRateTransform``).
 
 One env step is one **agent** step (``ticks`` control ticks of 2 ms · ``substeps``); ``"observation"`` is
@@ -32,9 +32,11 @@ from tensordict import TensorDictBase  # noqa: E402
 from torchrl.envs import ClipTransform, RewardSum, StepCounter, TransformedEnv, VecNormV2  # noqa: E402
 
 import envs  # noqa: E402
-from rmp_torch.transforms import controlled_env  # noqa: E402
+from rmp_torch.transforms import (
+    InverseDynamicsTransform,  # noqa: E402
+    controlled_env,  # noqa: E402
+)
 from trainers.config import INVERSE_DYNAMICS, controller_kind, pin_tree_options  # noqa: E402
-from trainers.structured import InverseDynamicsTransform  # noqa: E402
 
 
 class FiniteVecNorm(VecNormV2):

@@ -14,7 +14,7 @@ Pipeline (one agent step)::
     loc, scale (state-independent) → IndependentNormal → "action" = sampled q̈ (rad/s²), "action_log_prob"
     (noise="metric": loc, scale and the tree's root metric M → MetricShapedNormal, see below)
 
-and in the env, :class:`InverseDynamicsTransform` turns the sampled ``q̈`` into ``τ = M_q q̈ + b`` (clipped to
+and in the env, :class:`rmp_torch.transforms.InverseDynamicsTransform` turns the sampled ``q̈`` into ``τ = M_q q̈ + b`` (clipped to
 the torque limits), re-evaluated on the current state at every control tick of the agent step while
 :class:`rmp_torch.transforms.AgentRateTransform` holds ``q̈`` (its ``HELD_ACCELERATION_KEY``).
 
@@ -45,27 +45,23 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from tensordict import TensorDictBase
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule
 from torch import Tensor, nn
 from torch.distributions import MultivariateNormal
-from torchrl.data import Composite, Unbounded
+from torchrl.data import Composite
 from torchrl.envs import ExplorationType
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor
 
-from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE, goal_command, inverse_dynamics_torque
+from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE, STIFFNESS_RANGE, goal_command
 from rmp_torch.metric import COLLISION_SCALE, DIAGONAL_SCALE, METRIC_ACTION_SIZE, OFF_DIAGONAL_SCALE, scale_metric_action
 from rmp_torch.rmp_vices import build_rmp_vices_tree
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
-from rmp_torch.scenes import STIFFNESS_RANGE
 from rmp_torch.schema import tree_context
 from rmp_torch.transforms import (
-    HELD_ACCELERATION_KEY,
     OBSTACLE_KEYS,
     OPTIONAL_OBSTACLE_KEYS,
     VICES_ACTION_SIZE,
-    ControllerTransform,
 )
 from rmp_torch.tree_config import RMPVICESTreeConfig, default_tree_config
 
@@ -80,44 +76,6 @@ POLICY_IN_KEYS = ["observation", *[("robot", k) for k in POLICY_ROBOT_KEYS], *[(
 NOISE_TYPES = ("isotropic", "metric")
 #: Actor output with ``noise="metric"``: the tree's root metric ``M [*B, n, n]`` the Normal's precision is built from.
 METRIC_KEY = "rmp_metric"
-
-
-class InverseDynamicsTransform(ControllerTransform):
-    """Env transform: the agent's joint acceleration ``"action" [*B, n]`` (rad/s²) → torques ``τ = M_q q̈ + b``.
-
-    ``M_q`` (``("robot", "mass_matrix")``) and ``b`` (``("robot", "bias")``: Coriolis, centrifugal and gravity)
-    come from the tensordict's current state; torques are clipped to the robot's limits and the clipped share
-    is reported in ``("controller", "clipped_fraction")`` as for the VICES controllers.  On the first tick of an
-    agent step ``q̈`` is written to :data:`~rmp_torch.transforms.HELD_ACCELERATION_KEY`; with
-    ``AgentRateTransform`` later ticks reuse it and recompute ``τ`` from their own state.  Put it first in the
-    ``Compose``; in a replay buffer it is the identity (:class:`ControllerTransform`).
-    """
-
-    command_keys = (HELD_ACCELERATION_KEY,)
-    action_label = "joint acceleration"
-
-    def __init__(self, robot: SerialRobot | None = None, *, action_key: str = "action", robot_key: str = "robot") -> None:
-        super().__init__(robot, action_key=action_key, robot_key=robot_key)
-        self.action_size = self.robot.dof
-
-    def _read_state(self, tensordict: TensorDictBase) -> dict[str, Tensor]:
-        robot = tensordict.get(self.robot_key, None)
-        if robot is None or robot.get("mass_matrix", None) is None or robot.get("bias", None) is None:
-            raise KeyError(f"InverseDynamicsTransform needs ('{self.robot_key}', 'mass_matrix') and ('{self.robot_key}', 'bias')")
-        # q only sets the dtypes (ControllerTransform holds the command and writes the torques in q's dtype)
-        return {k: robot.get(k) for k in ("q", "mass_matrix", "bias")}
-
-    def command_from_action(self, action: Tensor, state: dict[str, Tensor]) -> dict[str, Tensor]:
-        """The held command is the agent's ``q̈`` itself."""
-        return {HELD_ACCELERATION_KEY[-1]: action}
-
-    def torques(self, state: dict[str, Tensor], command: dict[str, Tensor]) -> Tensor:
-        return inverse_dynamics_torque(state["mass_matrix"], command[HELD_ACCELERATION_KEY[-1]], state["bias"])
-
-    def transform_action_spec(self, action_spec: Composite) -> Composite:
-        torque_spec = action_spec[self.action_key]
-        action_spec[self.action_key] = Unbounded(shape=torque_spec.shape, dtype=torque_spec.dtype, device=torque_spec.device)
-        return action_spec
 
 
 def _orthogonal_(layer: nn.Linear, gain: float) -> nn.Linear:
