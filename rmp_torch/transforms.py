@@ -81,8 +81,6 @@ GOAL_KEYS = tuple((CONTROLLER, name) for name in GOAL_NAMES)
 METRIC_KEYS = tuple((CONTROLLER, name) for name in METRIC_NAMES)
 #: The held joint acceleration of :class:`InverseDynamicsTransform` (absent otherwise).
 HELD_ACCELERATION_KEY = (CONTROLLER, ACCELERATION_NAME)
-#: Optional held entries that :class:`AgentRateTransform` carries to later ticks when a controller wrote them.
-EXTRA_HELD_KEYS = (*METRIC_KEYS, HELD_ACCELERATION_KEY)
 CLIPPED_KEY = ("controller", "clipped_fraction")
 #: A caller's partial-step mask, kept by :class:`AgentRateTransform` for its later ticks.
 _CALLER_STEP_KEY = "_agent_rate_step"
@@ -374,9 +372,13 @@ class AgentRateTransform(Transform):
       on any tick.  Inside a ``ParallelEnv`` of batched envs, partial steps
       must select whole workers, so a worker keeps stepping while any of its envs runs and the ended
       envs' outputs are frozen instead.
-    * besides the action and :data:`GOAL_KEYS`, the optional :data:`EXTRA_HELD_KEYS` (learned metrics, an
-      inverse-dynamics controller's joint acceleration) are carried to the later ticks when a controller
-      wrote them on the first.
+    * the held command is opaque to it: the action and the whole ``"controller"`` sub-tensordict the controller
+      wrote on the first tick (goal, learned metrics, a joint acceleration: whatever its
+      :meth:`~rmp_torch.control.Controller.command` returned; not the per-tick clipped fraction) are carried to
+      the later ticks, where the controller finds its command and only recomputes the torques.
+    * it steps its parent with ``parent._step``, the hook TorchRL's own ``FrameSkipTransform`` uses to repeat
+      a step: ``parent.step`` would wrap each tick's outputs in a ``"next"`` entry and re-run the
+      root-level checks that only the agent step needs.
 
     Args:
         ticks: control ticks per agent step (25 ⇒ 20 Hz agent at the 2 ms control period).
@@ -410,7 +412,7 @@ class AgentRateTransform(Transform):
         if parent is None:
             raise RuntimeError("AgentRateTransform needs a parent env: use it inside a TransformedEnv")
         reward_keys, done_keys = parent.reward_keys, parent.done_keys
-        held = tensordict.select(*parent.action_keys, *GOAL_KEYS, *EXTRA_HELD_KEYS, strict=False)
+        held = tensordict.select(*parent.action_keys, CONTROLLER, strict=False).exclude(CLIPPED_KEY)
         result = next_tensordict
         done = result.get("done").reshape(result.batch_size).clone()
         caller_mask = tensordict.get(_CALLER_STEP_KEY, None)
@@ -467,16 +469,20 @@ class AgentRateTransform(Transform):
 
 def controlled_env(
     base_env: EnvBase,
-    controller: str | ControllerTransform = "rmp_vices",
+    controller: str | ControllerTransform | Controller = "rmp_vices",
     ticks: int | None = None,
     **controller_kwargs: object,
 ):
     """``TransformedEnv(base_env, Compose(controller, AgentRateTransform(ticks)))``.
 
-    ``controller``: ``"vices"``, ``"rmp_vices"`` or a :class:`ControllerTransform`; ``ticks`` defaults to
-    the env's ``ticks_per_agent_step`` (else 25).  Keyword arguments build the named controller.
+    ``controller``: ``"vices"``, ``"rmp_vices"``, a :class:`ControllerTransform`, or a
+    :class:`rmp_torch.control.Controller` of one's own (wrapped in a :class:`ControllerTransform`); ``ticks``
+    defaults to the env's ``ticks_per_agent_step`` (else 25).  Keyword arguments build the named controller.
     """
     from torchrl.envs import TransformedEnv
+
+    if isinstance(controller, Controller):
+        controller = ControllerTransform(controller=controller, **controller_kwargs)
 
     if isinstance(controller, str):
         kinds = {"vices": VICESTransform, "rmp_vices": RMPVICESTransform}

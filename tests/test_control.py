@@ -103,3 +103,34 @@ def test_the_modules_example_runs():
 
     result = doctest.testmod(rmp_torch.control)
     assert result.attempted > 0 and result.failed == 0
+
+
+class _JointTarget(InverseDynamicsController):
+    """A controller of one's own: its command is a joint target 0.2 rad from the state where the agent step starts
+    (a key no built-in controller has), tracked by a PD law every tick."""
+
+    command_names = ("joint_target",)
+    action_label = "joint offset"
+
+    def command(self, action, state):
+        return {"joint_target": state["q"] + action}
+
+    def torques(self, state, command):
+        qdd = 100.0 * (command["joint_target"] - state["q"]) - 20.0 * state["qd"]
+        return state["bias"] + (state["mass_matrix"] @ qdd[..., None])[..., 0]
+
+
+def test_the_agent_rate_transform_holds_any_controllers_command():
+    """The held command is opaque: a custom controller's own key is carried over the agent step's ticks, so the joint
+    settles at the first tick's target (q₀ + 0.2); re-deriving it from each tick's state would chase it away."""
+    from envs import TrajFollowEnv
+    from rmp_torch.transforms import controlled_env
+
+    env = controlled_env(TrajFollowEnv(1, seed=0), _JointTarget(ROBOT), ticks=150)
+    state = env.reset()
+    q0 = state["robot", "q"].clone()
+    action = torch.zeros(1, ROBOT.dof)
+    action[0, 2] = 0.2  # joint 3: continuous, clear of any limit
+    out = env.step(state.set("action", action))
+    q = out["next", "robot", "q"]
+    assert abs(float(q[0, 2] - q0[0, 2]) - 0.2) < 0.02, float(q[0, 2] - q0[0, 2])
