@@ -211,7 +211,7 @@ class LinkOrientation(TaskMap):
 
 
 # ---------------------------------------------------------------------------------------------
-# distance maps (docs/maths.md §3); obstacles are static
+# distance maps (docs/maths.md §3); obstacles are static unless ``moving=True``
 # ---------------------------------------------------------------------------------------------
 class DistanceToSpheres(TaskMap):
     """Control-point spheres × sphere obstacles → scalar distances, bank ``K = P·S``.
@@ -220,18 +220,37 @@ class DistanceToSpheres(TaskMap):
     (factored over the control points: local Jacobian ``nᵀ``, see :class:`TaskState`).
     Context: ``centers [B, S, 3]`` (m), ``radii [B, S]`` (m), ``mask [B, S]`` (1 = present).
     Entry ``k = p·S + s``.  Padding entries may hold any finite value; the mask removes them.
+
+    ``moving=True`` makes the map time-varying, ``x(q, t) = ‖p(q) − c(t)‖ − R − r_cp``, for spheres whose centres
+    move.  Optional context ``sphere_velocities [B, S, 3]`` (m/s, ``ċ``, world frame; a missing key is a zero
+    rate).  With the relative velocity ``u̇ = ṗ − ċ``: ``ẋ = nᵀu̇``, the rate of the distance itself, so a damper
+    sees a sphere closing in on a point at rest (``ẋ = J q̇ + ∂x/∂t``); the Jacobian stays ``nᵀ J_p``; the
+    curvature (the part of ``ẍ`` that is not ``nᵀ J_p q̈``) is ``nᵀ J̇_p q̇ + (‖u̇‖² − (nᵀu̇)²)/‖p − c‖``, i.e. the
+    centres' velocities held constant over the control tick (the tree is not told their accelerations).
+    ``moving=False`` (the default, the paper's static spheres) ignores the key.
     """
 
-    def __init__(self, centers_key: str = "sphere_centers", radii_key: str = "sphere_radii", mask_key: str = "sphere_mask") -> None:
+    def __init__(
+        self,
+        centers_key: str = "sphere_centers",
+        radii_key: str = "sphere_radii",
+        mask_key: str = "sphere_mask",
+        moving: bool = False,
+        velocity_key: str = "sphere_velocities",
+    ) -> None:
         super().__init__()
         self.centers_key, self.radii_key, self.mask_key = centers_key, radii_key, mask_key
+        self.moving, self.velocity_key = bool(moving), velocity_key
 
     def context_spec(self) -> dict[str, tuple[int | str | None, ...]]:
         count = f"number of spheres ({self.centers_key})"
-        return {self.centers_key: (count, 3), self.radii_key: (count,), self.mask_key: (count,)}
+        spec = {self.centers_key: (count, 3), self.radii_key: (count,), self.mask_key: (count,)}
+        if self.moving:
+            spec[self.velocity_key] = (count, 3)
+        return spec
 
     def optional_context(self) -> set[str]:
-        return {self.mask_key}
+        return {self.mask_key, self.velocity_key}
 
     def context_domains(self) -> dict[str, str]:
         return {self.radii_key: ("nonnegative", self.mask_key), self.mask_key: ("unit_interval", None)}
@@ -245,6 +264,9 @@ class DistanceToSpheres(TaskMap):
         normal = diff / dist[..., None]
         x = dist - radii[:, None, :] - _radius(parent)[None, :, None]
         pd = parent.xd[:, :, None, :]
+        velocity = context.get(self.velocity_key) if self.moving else None
+        if velocity is not None:
+            pd = pd - velocity[:, None, :, :]  # ṗ − ċ, [B, P, S, 3]
         n_pd = dot(normal, pd)
         curvature = (dot(pd, pd) - n_pd**2) / dist  # J̇_x ẋ_p of the distance itself
         mask = _bank_mask(context.get(self.mask_key), parent.mask, b, p_count, s_count, dist.device)

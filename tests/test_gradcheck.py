@@ -222,6 +222,25 @@ def test_distance_to_spheres() -> None:
     _check(fn, (_q(), _qd(), centers, radii))
 
 
+def test_distance_to_moving_spheres() -> None:
+    """``moving=True``: the centres' velocities enter the rate and the curvature, in every input (the velocities too)."""
+    ctx = _context()
+    centers = torch.cat([ctx["sphere_centers"], torch.tensor([[[0.1, -0.35, 0.3]]], dtype=DT).expand(B, 1, 3)], dim=1)  # S = 2
+    radii = torch.tensor([[0.06, 0.04]], dtype=DT).expand(B, 2).clone()
+    velocity = torch.randn(B, 2, 3, generator=torch.Generator().manual_seed(11), dtype=DT)
+    dist = DistanceToSpheres(moving=True)
+
+    def fn(q, qd, c, r, v):
+        _, points = _frames_and_points(q, qd)
+        out = dist(points, {"sphere_centers": c, "sphere_radii": r, "sphere_velocities": v})
+        return _state_tensors(out) + (out.local_J, out.local_curvature)
+
+    with torch.no_grad():
+        x = fn(_q(), _qd(), centers, radii, velocity)[0]
+    assert float(x.min()) > 0.05
+    _check(fn, (_q(), _qd(), centers, radii, velocity))
+
+
 def test_distance_to_planes() -> None:
     ctx = _context()
     points_ = torch.cat([ctx["plane_points"], torch.tensor([[[0.0, 0.6, 0.0]]], dtype=DT).expand(B, 1, 3)], dim=1)  # L = 2
