@@ -16,7 +16,7 @@ optional ``base_position [B,3]``, ``base_rotation [B,3,3]``; with ``learned_metr
 optional ``metric_position [B,3,3]``, ``metric_rotation [B,3,3]`` (attractor metrics) and
 ``collision_metric_scale [B]`` (:mod:`rmp_torch.metric`); with ``hand_geoms`` the optional
 ``plane_hand_contact [B,L]``; with ``moving_planes=True`` the optional ``plane_velocities [B,L,3]`` and
-``plane_angular_velocities [B,L,3]``.
+``plane_angular_velocities [B,L,3]``; with ``moving_spheres=True`` the optional ``sphere_velocities [B,S,3]``.
 """
 
 from __future__ import annotations
@@ -54,7 +54,8 @@ def build_rmp_vices_tree(robot: SerialRobot, config: RMPVICESTreeConfig | Mappin
     every control point, the hand too, so the hand cannot take the grip.  ``contact_plane_collision`` gives the flagged
     planes a damper of their own (``contact_plane_damper``); the other planes (the table) keep ``plane_damper``.
     ``moving_planes`` makes the plane distances time-varying (:class:`DistanceToPlanes` ``moving``), read from the
-    optional context keys ``plane_velocities`` / ``plane_angular_velocities``.
+    optional context keys ``plane_velocities`` / ``plane_angular_velocities``; ``moving_spheres`` likewise the sphere
+    distances (:class:`DistanceToSpheres` ``moving``), read from the optional context key ``sphere_velocities``.
     """
     if isinstance(config, RMPVICESTreeConfig):
         if options:
@@ -76,7 +77,7 @@ def build_rmp_vices_tree(robot: SerialRobot, config: RMPVICESTreeConfig | Mappin
         )
         if config.spheres:
             sphere = CollisionDamper(**config.sphere_damper.kwargs(), scale_key=metric_keys[2])
-            points.add_map("sphere_distances", DistanceToSpheres()).add_leaf("sphere_damper", sphere)
+            points.add_map("sphere_distances", DistanceToSpheres(moving=config.moving_spheres)).add_leaf("sphere_damper", sphere)
         if config.planes:
             contact_points = _hand_points(cp.geom_names, config.hand_geoms) if config.hand_geoms else None
             contact = config.contact_plane_damper

@@ -245,7 +245,7 @@ _GROUPS: dict[str, type[_Group]] = {
     "resolve": ResolveConfig,
 }
 _RESOLVE_KEYS = ("eps_rel", "eps_abs", "max_accel")
-_FLAGS = ("spheres", "planes", "joint_limits", "joint_damping", "learned_metric", "moving_planes")
+_FLAGS = ("spheres", "planes", "joint_limits", "joint_damping", "learned_metric", "moving_planes", "moving_spheres")
 
 
 @dataclass(frozen=True)
@@ -262,6 +262,7 @@ class RMPVICESTreeConfig:
         learned_metric: the attractors and dampers read learned metrics from the context (:mod:`rmp_torch.metric`).
         hand_geoms: robot geoms whose control points the flagged planes do not guard (the hand at the door).
         moving_planes: plane distances see the planes' own velocities (the opening door panel).
+        moving_spheres: sphere distances see the sphere centres' velocities (obstacles that move into the arm).
         resolve: the root solve's settings.
     """
 
@@ -277,6 +278,7 @@ class RMPVICESTreeConfig:
     learned_metric: bool = False
     hand_geoms: tuple[str, ...] = ()
     moving_planes: bool = False
+    moving_spheres: bool = False
     resolve: ResolveConfig = field(default_factory=ResolveConfig)
 
     def __post_init__(self) -> None:
@@ -399,6 +401,7 @@ PAPER_TREE_OPTIONS: dict[str, Any] = {
     "hand_geoms": (),
     "contact_plane_collision": None,
     "moving_planes": False,
+    "moving_spheres": False,
 }
 
 #: The default tree of the controllers, as an option dict (the form run configs store; Table I labels each tree by

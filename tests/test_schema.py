@@ -37,7 +37,8 @@ def test_the_tree_reads_the_declared_context_keys():
     """The default and the door's trees read exactly declared entries: a context key the tree declares is an
     obstacle, a base-pose or a command field of the schema."""
     declared = {f.name for f in (*OBSTACLES, *COMMAND)} | {"base_position", "base_rotation"}
-    for options in ({}, DEFAULT_TREE_OPTIONS, {"hand_geoms": ["hand_geom"], "moving_planes": True, "learned_metric": True}):
+    beyond_paper = {"hand_geoms": ["hand_geom"], "moving_planes": True, "moving_spheres": True, "learned_metric": True}
+    for options in ({}, DEFAULT_TREE_OPTIONS, beyond_paper):
         required, optional = build_rmp_vices_tree(jaco2(), **options).context_spec()
         assert set(required) | set(optional) <= declared
     assert [key[-1] for key in GOAL_KEYS] == [f.name for f in COMMAND if not f.optional]
