@@ -17,9 +17,15 @@ Observation keys (float32 by default, all world frame, metres / radians / N·m):
 * ``("safety", …)`` — ``collision``, ``joint_limit``, ``diverged`` (bool ``[N, 1]``, this tick),
   ``collision_force [N, 1]`` (largest contact normal force of a counted contact this tick, N),
   and the episode's running ``collision_count``, ``joint_limit_count`` (int64 ``[N, 1]``, event onsets)
-  and ``max_collision_force [N, 1]``.  They are part of every step's output, so an auto-reset
-  (``step_and_maybe_reset``, collectors) never loses them: the ``"next"`` entry of the last step of an
-  episode holds its totals.
+  and ``max_collision_force [N, 1]``; who touched what (int64, MuJoCo geom ids, the robot's geom first, −1 for
+  none; :mod:`envs.safety`): ``collision_geoms [N, 2]`` (this tick's counted contact with the largest normal
+  force, whose force ``collision_force`` is), ``collision_kind [N, 1]`` (its index in
+  :data:`rmp_torch.schema.COLLISION_KINDS`), the episode's ``first_collision_geoms [N, 2]`` (the pair at its first
+  collision onset) and ``collision_kind_counts [N, K]`` (collision onsets by kind; they sum to ``collision_count``).
+  They are part of every step's output, so an auto-reset (``step_and_maybe_reset``, collectors) never loses
+  them: the ``"next"`` entry of the last step of an episode holds its totals.  (Over an agent step of several
+  ticks, :class:`rmp_torch.transforms.AgentRateTransform` reports the last tick's ``collision_geoms`` /
+  ``collision_kind``; the episode's records and counts are exact at any rate.)
 
 All float outputs live in one float64 numpy buffer ``[N, width]`` that the env updates in place (the
 bool and int outputs in one buffer each); one conversion per dtype and one ``split`` per step turn
@@ -39,6 +45,8 @@ from rmp_torch.schema import OBSTACLES, ROBOT_STATE, SAFETY, Field
 
 BOOL_KEYS = ("done", "terminated", "truncated", *[f.key for f in SAFETY if f.dtype == "bool"])
 INT_KEYS = tuple(f.key for f in SAFETY if f.dtype == "int64")
+#: The int outputs' per-env shapes (any shape: counters ``[1]``, geom pairs ``[2]``, counts by kind).
+INT_FIELDS = tuple((f.key, f.shape_for(0)) for f in SAFETY if f.dtype == "int64")
 
 
 class Layout:
@@ -86,7 +94,7 @@ def float_fields(observation_size: int, dof: int, s: int, p: int) -> list[tuple[
 
 class Outputs:
     """The env's output buffers: ``floats [N, width]`` (float64), ``bools`` (:data:`BOOL_KEYS`), ``ints``
-    (:data:`INT_KEYS`), and ``views``, ``key → [N, *shape]`` numpy views of ``floats``."""
+    (:data:`INT_FIELDS`), and ``views`` / ``int_views``, ``key → [N, *shape]`` numpy views of ``floats`` / ``ints``."""
 
     def __init__(self, n: int, observation_size: int, dof: int, s: int, p: int) -> None:
         self.float_layout = layout = Layout(float_fields(observation_size, dof, s, p))
@@ -94,8 +102,9 @@ class Outputs:
         self.views = layout.numpy_views(self.floats)
         self.bool_layout = Layout([(key, (1,)) for key in BOOL_KEYS])
         self.bools = np.zeros((n, self.bool_layout.width), dtype=bool)
-        self.int_layout = Layout([(key, (1,)) for key in INT_KEYS])
+        self.int_layout = Layout(INT_FIELDS)
         self.ints = np.zeros((n, self.int_layout.width), dtype=np.int64)
+        self.int_views = self.int_layout.numpy_views(self.ints)
         keys = layout.keys + self.bool_layout.keys + self.int_layout.keys
         self._groups = [key[0] if isinstance(key, tuple) else None for key in keys]
         self._leaves = [key[1] if isinstance(key, tuple) else key for key in keys]
@@ -138,15 +147,15 @@ def build_specs(
     def flag() -> Categorical:
         return Categorical(2, shape=(n, 1), dtype=torch.bool, device=device)
 
-    def counter() -> Unbounded:
-        return Unbounded(shape=(n, 1), dtype=torch.int64, device=device)
+    def integers(*dims: int) -> Unbounded:
+        return Unbounded(shape=(n, *dims), dtype=torch.int64, device=device)
 
     def declared(field: Field) -> Unbounded | Bounded | Categorical:
         dims = field.shape_for(dof, s, p)
         if field.dtype == "bool":
             return flag()
         if field.dtype == "int64":
-            return counter()
+            return integers(*dims)
         if field.bounds is not None:
             return Bounded(*field.bounds, shape=(n, *dims), dtype=dtype, device=device)
         return box(*dims)

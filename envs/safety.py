@@ -19,8 +19,22 @@ bad-state / arena-full warning, after which MuJoCo silently resets the data itse
 (:meth:`SafetyMonitor.detect_divergence`); the env resets it, flags it in ``("safety", "diverged")``
 and terminates it, with reward 0.
 
+Who touched what: each tick's collision carries the geom pair of its counted contact with the largest normal
+force (``collision_geoms``, MuJoCo geom ids, the robot's geom first; ``collision_force`` is that contact's force)
+and the pair's **kind** (:data:`rmp_torch.schema.COLLISION_KINDS`), derived from the model alone by
+:func:`geom_kinds` / :func:`collision_kind_table`:
+
+* ``obstacle`` — an evaluation sphere (the geoms of the obstacle-slot bodies, :func:`envs.scene.obstacle_body_name`);
+* ``environment`` — the static scene: geoms welded to the world (floor, table, pedestal, door frame) and any other
+  mocap body's geoms;
+* ``task_object`` — geoms of a body that moves by its own joints and is not the robot (door panel and handle, block);
+* ``self`` — a robot geom on a robot geom.
+
+The episode keeps the pair of its first collision onset (``first_collision_geoms``) and its onsets by kind
+(``collision_kind_counts``, counted with the kind of the onset tick's pair); :meth:`SafetyMonitor.geom_name` names ids.
+
 The monitor writes its outputs (the ``collision`` / ``joint_limit`` flags, ``collision_force``,
-``max_collision_force`` and the counters) into the env's output buffers (:class:`envs.layout.Outputs`).
+``max_collision_force``, the counters and the geom pairs) into the env's output buffers (:class:`envs.layout.Outputs`).
 """
 
 from __future__ import annotations
@@ -33,6 +47,42 @@ import numpy as np
 from envs import scene
 from envs.layout import BOOL_KEYS, Outputs
 from rmp_torch.robots.serial_robot import SerialRobot
+from rmp_torch.schema import COLLISION_KINDS
+
+#: Indices of the collision kinds (:data:`rmp_torch.schema.COLLISION_KINDS`); −1: no collision.
+OBSTACLE, ENVIRONMENT, TASK_OBJECT, SELF = (COLLISION_KINDS.index(k) for k in ("obstacle", "environment", "task_object", "self"))
+NO_COLLISION = -1
+
+
+def obstacle_geom_mask(model: mujoco.MjModel) -> np.ndarray:
+    """``[ngeom]`` bool: geoms of the obstacle-slot bodies (``obstacle_0``, ``obstacle_1``, … while they exist)."""
+    bodies = []
+    while (b := mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, scene.obstacle_body_name(len(bodies)))) >= 0:
+        bodies.append(b)
+    return np.isin(model.geom_bodyid, bodies)
+
+
+def geom_kinds(model: mujoco.MjModel, robot_geoms: np.ndarray) -> np.ndarray:
+    """``[ngeom]`` int8: the kind of a robot contact with geom ``g`` (module docstring): ``SELF`` for a robot geom,
+    ``OBSTACLE`` for an obstacle slot's, ``TASK_OBJECT`` for a body with its own joints, else ``ENVIRONMENT``."""
+    body = model.geom_bodyid
+    welded_to_world = model.body_weldid[body] == 0
+    mocap = model.body_mocapid[body] >= 0
+    kinds = np.full(model.ngeom, ENVIRONMENT, dtype=np.int8)
+    kinds[~welded_to_world & ~mocap] = TASK_OBJECT
+    kinds[obstacle_geom_mask(model)] = OBSTACLE
+    kinds[robot_geoms] = SELF
+    return kinds
+
+
+def collision_kind_table(model: mujoco.MjModel, robot_geoms: np.ndarray, pair_table: np.ndarray) -> np.ndarray:
+    """``[ngeom, ngeom]`` int8: the kind of a contact between geoms ``a`` and ``b`` that counts as a collision
+    (``pair_table``, :func:`envs.scene.collision_pair_table`): the other geom's :func:`geom_kinds` when one of them
+    is the robot's, ``SELF`` when both are; :data:`NO_COLLISION` for the pairs that do not count.  Symmetric."""
+    kinds = geom_kinds(model, robot_geoms)
+    table = np.where(robot_geoms[:, None], kinds[None, :], kinds[:, None]).astype(np.int8)
+    table[~pair_table] = NO_COLLISION
+    return table
 
 
 def _forward_mujoco_warning(message: str) -> None:
@@ -74,6 +124,12 @@ class SafetyMonitor:
 
     Attributes:
         collision, collision_force: ``[N]`` a counted contact in this tick, and its largest normal force (N).
+        collision_geoms, collision_kind: ``[N, 2]`` / ``[N]`` int64, that contact's geom ids (the robot's first; two
+            robot geoms in increasing order) and kind (module docstring); −1 without a collision.
+        first_collision_geoms: ``[N, 2]`` int64, ``collision_geoms`` at the episode's first collision onset (−1 before).
+        collision_kind_counts: ``[N, K]`` int64, the episode's collision onsets by kind.
+        geom_names: ``[ngeom]`` the model's geom names (``"geom_{id}"`` for an unnamed geom).
+        kind_table: ``[ngeom, ngeom]`` int8, :func:`collision_kind_table`.
         prev_collision, prev_joint_limit: ``[N]`` the previous tick's events (onsets are the rising edges).
         collision_count, joint_limit_count: ``[N]`` int64 event onsets of the episode.
         max_force: ``[N]`` the episode's largest counted contact force (N).
@@ -105,6 +161,9 @@ class SafetyMonitor:
         self.terminate_on_collision, self.terminate_on_joint_limit = terminate_on_collision, terminate_on_joint_limit
         self.max_joint_speed = max_joint_speed
         self._pair_table = scene.collision_pair_table(model, robot_geoms, allowed_pairs)
+        self._robot_geoms = np.asarray(robot_geoms, dtype=bool)
+        self.kind_table = collision_kind_table(model, self._robot_geoms, self._pair_table)
+        self.geom_names = tuple(model.geom(g).name or f"geom_{g}" for g in range(model.ngeom))
         self._data_ids = {id(d): i for i, d in enumerate(datas)}
         contact = model.sensor(scene.SENSOR_ROBOT_CONTACT).adr[0]
         self._contact_found = [row[contact : contact + 1] for row in (d.sensordata for d in datas)]
@@ -122,6 +181,10 @@ class SafetyMonitor:
         self.collision_count = np.zeros(n, dtype=np.int64)
         self.joint_limit_count = np.zeros(n, dtype=np.int64)
         self.max_force = np.zeros(n)
+        self.collision_geoms = np.full((n, 2), NO_COLLISION, dtype=np.int64)
+        self.collision_kind = np.full(n, NO_COLLISION, dtype=np.int64)
+        self.first_collision_geoms = np.full((n, 2), NO_COLLISION, dtype=np.int64)
+        self.collision_kind_counts = np.zeros((n, len(COLLISION_KINDS)), dtype=np.int64)
         self._force = np.zeros(6)
         limited = robot.limited
         # |q − mid| > half ⇔ q outside [lower + margin, upper − margin]; only limited joints are tested
@@ -139,13 +202,34 @@ class SafetyMonitor:
         if self.events_pending:
             self.collision[:] = False
             self.collision_force[:] = 0.0
+            self.collision_geoms[:] = NO_COLLISION
+            self.collision_kind[:] = NO_COLLISION
 
     def reset(self, env_ids: np.ndarray) -> None:
         """A fresh episode for ``env_ids``: events, counters and forces cleared."""
         for array in (self.prev_collision, self.prev_joint_limit, self.collision_count, self.joint_limit_count):
             array[env_ids] = 0
-        for array in (self.max_force, self.collision, self.collision_force):
+        for array in (self.max_force, self.collision, self.collision_force, self.collision_kind_counts):
             array[env_ids] = 0
+        for array in (self.collision_geoms, self.collision_kind, self.first_collision_geoms):
+            array[env_ids] = NO_COLLISION
+
+    def geom_name(self, geom: int) -> str:
+        """The name of MuJoCo geom id ``geom`` (``""`` for −1, no geom)."""
+        geom = int(geom)
+        if geom == NO_COLLISION:
+            return ""
+        if not 0 <= geom < len(self.geom_names):
+            raise IndexError(f"geom id {geom} is not in the model (ngeom = {len(self.geom_names)})")
+        return self.geom_names[geom]
+
+    def pair_kind(self, geom1: int, geom2: int) -> str:
+        """The collision kind (:data:`rmp_torch.schema.COLLISION_KINDS`) of a contact between two geom ids; ``""`` for
+        a pair that is not a collision (allowed, between two non-robot geoms, or −1)."""
+        if geom1 < 0 or geom2 < 0:
+            return ""
+        kind = int(self.kind_table[geom1, geom2])
+        return COLLISION_KINDS[kind] if kind >= 0 else ""
 
     def check_contacts(self, d: mujoco.MjData) -> None:
         """Classify ``d``'s contacts (called only when there are some) and record collisions and forces."""
@@ -156,16 +240,25 @@ class SafetyMonitor:
         if self._allowed_found and robot_found <= sum(d.sensordata[k] for k in self._allowed_found):
             return  # every robot contact is an allowed pair (those sensors count the same contact list)
         contact = d.contact
-        hits = np.flatnonzero(self._pair_table[contact.geom1, contact.geom2] & (contact.exclude == 0))
+        geom1, geom2 = contact.geom1, contact.geom2
+        hits = np.flatnonzero(self._pair_table[geom1, geom2] & (contact.exclude == 0))
         if len(hits) == 0:
             return
         force = self._force
-        largest = self.collision_force[i]
+        best, best_force = -1, -1.0
         for c in hits:
             mujoco.mj_contactForce(self.model, d, int(c), force)
-            largest = max(largest, abs(force[0]))
+            if abs(force[0]) > best_force:  # the first of equal forces
+                best, best_force = int(c), abs(force[0])
+        if not self.collision[i] or best_force > self.collision_force[i]:  # the tick's largest so far: its pair
+            a, b = int(geom1[best]), int(geom2[best])
+            robot = self._robot_geoms
+            if robot[b] and (not robot[a] or b < a):
+                a, b = b, a
+            self.collision_geoms[i] = (a, b)
+            self.collision_kind[i] = self.kind_table[a, b]
+            self.collision_force[i] = max(self.collision_force[i], best_force)
         self.collision[i] = True
-        self.collision_force[i] = largest
         self.events_pending = True
 
     def detect_divergence(self) -> np.ndarray | None:
@@ -194,6 +287,11 @@ class SafetyMonitor:
         joint_limit_onset = joint_limit & ~self.prev_joint_limit
         self.prev_collision[:] = collision
         self.prev_joint_limit[:] = joint_limit
+        if collision_onset.any():
+            onsets = np.flatnonzero(collision_onset)
+            first = onsets[self.collision_count[onsets] == 0]
+            self.first_collision_geoms[first] = self.collision_geoms[first]
+            np.add.at(self.collision_kind_counts, (onsets, self.collision_kind[onsets]), 1)
         self.collision_count += collision_onset
         self.joint_limit_count += joint_limit_onset
         np.maximum(self.max_force, self.collision_force, out=self.max_force)
@@ -210,9 +308,19 @@ class SafetyMonitor:
         return reward, terminated
 
     def write_outputs(self) -> None:
-        """Forces and counters into the output buffers."""
+        """Forces, counters and geom pairs into the output buffers (a tick whose collision was dropped, a diverged
+        simulation's, shows no pair)."""
         o = self._outputs
         o.views[("safety", "collision_force")][:, 0] = self.collision_force
         o.views[("safety", "max_collision_force")][:, 0] = self.max_force
-        o.ints[:, 0] = self.collision_count
-        o.ints[:, 1] = self.joint_limit_count
+        ints = o.int_views
+        ints[("safety", "collision_count")][:, 0] = self.collision_count
+        ints[("safety", "joint_limit_count")][:, 0] = self.joint_limit_count
+        geoms, kind = ints[("safety", "collision_geoms")], ints[("safety", "collision_kind")][:, 0]
+        geoms[:] = self.collision_geoms
+        kind[:] = self.collision_kind
+        dropped = ~self.collision
+        geoms[dropped] = NO_COLLISION
+        kind[dropped] = NO_COLLISION
+        ints[("safety", "first_collision_geoms")][:] = self.first_collision_geoms
+        ints[("safety", "collision_kind_counts")][:] = self.collision_kind_counts

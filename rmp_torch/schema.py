@@ -81,7 +81,13 @@ OBSTACLES: tuple[Field, ...] = (
     Field(OBSTACLES_GROUP, "plane_angular_velocities", ("P", 3), "float", "rad/s", "each plane's angular velocity", optional=True),
 )
 
-#: ``("safety", …)``: the env's event monitor (bool events this tick, the episode's counters and forces).
+#: What a collision touched, by the pair's other geom (``envs.safety.collision_kind_table``): an evaluation sphere,
+#: the static scene (floor, table, pedestal, door frame), a task object (door panel / handle, block) or the robot
+#: itself; the columns of ``("safety", "collision_kind_counts")`` and the values of ``("safety", "collision_kind")``.
+COLLISION_KINDS: tuple[str, ...] = ("obstacle", "environment", "task_object", "self")
+
+#: ``("safety", …)``: the env's event monitor (bool events this tick, the episode's counters and forces, the geom pair
+#: of each collision: MuJoCo geom ids, the robot's geom first, −1 for none).
 SAFETY: tuple[Field, ...] = (
     Field(SAFETY_GROUP, "collision", (1,), "bool", "", "a counted contact this tick"),
     Field(SAFETY_GROUP, "joint_limit", (1,), "bool", "", "a limited joint within the event margin this tick"),
@@ -90,6 +96,10 @@ SAFETY: tuple[Field, ...] = (
     Field(SAFETY_GROUP, "max_collision_force", (1,), "float", "N", "the episode's largest collision force"),
     Field(SAFETY_GROUP, "collision_count", (1,), "int64", "", "collision onsets this episode"),
     Field(SAFETY_GROUP, "joint_limit_count", (1,), "int64", "", "joint-limit event onsets this episode"),
+    Field(SAFETY_GROUP, "collision_geoms", (2,), "int64", "", "geom ids of this tick's counted contact with the largest normal force"),
+    Field(SAFETY_GROUP, "collision_kind", (1,), "int64", "", "index in COLLISION_KINDS of this tick's collision_geoms"),
+    Field(SAFETY_GROUP, "first_collision_geoms", (2,), "int64", "", "collision_geoms at the episode's first collision onset"),
+    Field(SAFETY_GROUP, "collision_kind_counts", (len(COLLISION_KINDS),), "int64", "", "collision onsets this episode by kind"),
 )
 
 #: ``("controller", …)``: the command held over an agent step (goal pose and stiffness; learned metrics and a joint
