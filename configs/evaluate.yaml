@@ -10,5 +10,6 @@ episode_steps: null        # agent steps per episode (default: the checkpoint's 
 num_envs: 100              # episodes run side by side (100: the paper's 100 episodes in one round; the round lasts as long
                            # as its longest episode, and per-env cost falls with N on 2 cores: benchmarks/train.py)
 seed: 12345                # scene seed (same scenes for every controller)
+split_collisions: false    # Table I: also the collisions per 100 episodes by kind (obstacle, environment, task_object, self)
 gif: false                 # also write a short rollout gif per controller (needs OpenGL; skipped cleanly without)
 gif_steps: 60

@@ -13,10 +13,21 @@ from contextlib import redirect_stdout
 import numpy as np
 import pytest
 
+from envs import TrajFollowEnv
+from rmp_torch.schema import COLLISION_KINDS
 from trainers import evaluate as evaluate_module
 from trainers.cli import main
 from trainers.config import ConfigError, compose_config
-from trainers.evaluate import EvalResult, cached_evaluate_checkpoint, evaluate_checkpoint, run_evaluation, table_rows, validate_eval_config
+from trainers.evaluate import (
+    KIND_COLUMNS,
+    TABLE_COLUMNS,
+    EvalResult,
+    cached_evaluate_checkpoint,
+    evaluate_checkpoint,
+    run_evaluation,
+    table_rows,
+    validate_eval_config,
+)
 from trainers.plots import _mean_std
 
 TINY = ["env.compile_tree=false", "env.num_envs=2", "env.episode_steps=6", "env.ticks=2"]
@@ -56,7 +67,11 @@ def test_table_i_and_episodes(evaluated):
         assert np.isclose(float(row["reward_mean"]), rewards.mean()) and np.isclose(float(row["reward_std"]), rewards.std())
         collisions = sum(int(e["collisions"]) for e in mine)
         assert np.isclose(float(row["collisions_per_100"]), 100 * collisions / 5)
+        for e in mine:  # the collision records agree with the counts
+            assert sum(int(e[f"collisions_{kind}"]) for kind in COLLISION_KINDS) == int(e["collisions"])
+            assert (e["first_collision_kind"] == "") == (int(e["collisions"]) == 0) == (e["first_collision_geom1"] == "")
         assert all(1 <= int(e["length"]) <= 4 for e in mine)
+    assert set(table["vices"]) == set(TABLE_COLUMNS)  # the default table has no collision kinds
     md = (out_dir / "table_i.md").read_text()
     assert "| VICES | traj-follow |" in md and "| RMP-VICES | traj-follow |" in md and " ± " in md
     for name in ("collision_forces.png", "training_curves.png"):
@@ -101,6 +116,64 @@ def test_cached_evaluation_is_reused_and_equal(evaluated, results_dir, monkeypat
     assert (cached.task, cached.controller, cached.seed, cached.frames) == (fresh.task, fresh.controller, fresh.seed, fresh.frames)
     with pytest.raises(AssertionError, match="cached"):
         cached_evaluate_checkpoint(run, episodes=5, episode_steps=4, num_envs=2, seed=4)  # another scene seed: not cached
+
+
+def test_collisions_by_kind_in_a_real_evaluation(results_dir, tmp_path, monkeypatch):
+    """Every evaluation scene with a sphere on the hand (sphere 0 at the end effector of the home posture, sphere 1 out
+    of reach): each episode's first collision is the robot on ``obstacle_0_geom``, in the episodes, the cached result
+    and the split Table I; an evaluation with other settings is not served an older cache."""
+    far = np.array([0.0, 0.0, 3.0])
+    monkeypatch.setattr(TrajFollowEnv, "_sample_spheres", lambda self, rng, via, tries=64: np.stack([self._home_ee, far]))
+    run = results_dir / "traj" / "vices" / "seed0"
+    settings = dict(episodes=3, episode_steps=4, num_envs=3, seed=7)
+    fresh = evaluate_checkpoint(run, **settings)
+    robot = {f"link_{k}_geom" for k in range(1, 7)} | {"base_geom", "hand_geom"}
+    assert fresh.collisions.tolist() == [1, 1, 1]  # each ends at its collision
+    assert all(a in robot and b == "obstacle_0_geom" for a, b in fresh.first_collision)
+    assert fresh.first_collision_kind.tolist() == ["obstacle"] * 3
+    assert fresh.collision_kinds.tolist() == [[1, 0, 0, 0]] * 3
+    cached = cached_evaluate_checkpoint(run, **settings)  # written now ...
+    monkeypatch.setattr(evaluate_module, "evaluate_checkpoint", lambda *a, **k: pytest.fail("the cache should have been used"))
+    again = cached_evaluate_checkpoint(run, **settings)  # ... and read back
+    for result in (cached, again):
+        np.testing.assert_array_equal(result.first_collision, fresh.first_collision)
+        np.testing.assert_array_equal(result.first_collision_kind, fresh.first_collision_kind)
+        np.testing.assert_array_equal(result.collision_kinds, fresh.collision_kinds)
+    # a cache without the collision records (an older evaluator's) is evaluated afresh, not reused
+    cache = max(results_dir.rglob("*.npz"), key=lambda p: p.stat().st_mtime_ns)  # the one written above
+    with np.load(cache) as data:
+        older = {k: data[k] for k in data.files if k not in ("first_collision", "first_collision_kind", "collision_kinds")}
+    np.savez(cache, **older)
+    with pytest.raises(pytest.fail.Exception, match="cache"):
+        cached_evaluate_checkpoint(run, **settings)
+    split = table_rows([again], split_collisions=True)[0]
+    assert split["collisions_per_100"] == split["collisions_obstacle_per_100"] == 100.0
+    assert all(split[column] == 0.0 for column in KIND_COLUMNS[1:])
+    evaluate_module.write_episodes([again], tmp_path / "episodes.csv")
+    with (tmp_path / "episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["first_collision_geom2"], r["first_collision_kind"], r["collisions_obstacle"]) for r in rows] == [
+        ("obstacle_0_geom", "obstacle", "1")
+    ] * 3
+    md, table_csv = evaluate_module.write_table([split], tmp_path)
+    with table_csv.open() as f:
+        assert list(csv.DictReader(f))[0]["collisions_obstacle_per_100"] == "100.0"
+    assert "| collisions | obstacle | environment | task object | self | joint-limit events |" in md.read_text()
+    assert "| 100 | 100 | 0 | 0 | 0 | 0 |" in md.read_text()
+
+
+def test_split_collisions_from_the_command(evaluated, results_dir, tmp_path):
+    """``split_collisions=true`` adds a column per kind to Table I (from the --all fixture's caches); they add up."""
+    out = io.StringIO()
+    with redirect_stdout(out):
+        assert main(["evaluate", "--all", f"results_dir={results_dir}", f"out_dir={tmp_path}", *EVAL, "split_collisions=true"]) == 0
+    with (tmp_path / "table_i.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(set(r) == {*TABLE_COLUMNS, *KIND_COLUMNS} for r in rows)
+    for r in rows:
+        assert np.isclose(sum(float(r[c]) for c in KIND_COLUMNS), float(r["collisions_per_100"]))
+    with pytest.raises(ConfigError, match="split_collisions"):
+        validate_eval_config(compose_config("evaluate", ["split_collisions=3", f"checkpoint={results_dir}"]))
 
 
 def test_table_rows_pool_seeds():

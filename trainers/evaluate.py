@@ -10,7 +10,9 @@ Episodes run ``num_envs`` at a time; an episode ends at its first ``done`` (a co
 terminates it, as in the paper) and the env then waits (TorchRL partial steps) until the round's last episode ends.
 
 Outputs (``out_dir``): ``table_i.md`` / ``table_i.csv`` (per controller × task: average reward ± std over the
-episodes, collisions and joint-limit events per 100 episodes), ``episodes.csv`` (one row per episode),
+episodes, collisions and joint-limit events per 100 episodes; with ``split_collisions=true`` also the collisions per
+100 episodes of each kind, :data:`rmp_torch.schema.COLLISION_KINDS`), ``episodes.csv`` (one row per episode, with
+the geom names and kind of its first collision and its collisions by kind),
 ``collision_forces.png`` (paper Fig. 4), ``training_curves.png`` (paper Fig. 5, from the runs' CSV logs) and,
 with ``gif=true``, ``rollout_{task}_{controller}.gif``.
 """
@@ -31,6 +33,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from rmp_torch.schema import COLLISION_KINDS
 from trainers.checkpoint import LAST, checkpoint_location, file_digest, load_checkpoint
 from trainers.config import (
     LEGACY_TREE_OPTIONS,
@@ -60,6 +63,8 @@ TABLE_COLUMNS = (
     "collisions_per_100",
     "joint_limits_per_100",
 )
+#: The Table I columns ``split_collisions`` adds: collisions per 100 episodes of each kind.
+KIND_COLUMNS = tuple(f"collisions_{kind}_per_100" for kind in COLLISION_KINDS)
 
 
 @dataclass
@@ -75,6 +80,10 @@ class EvalResult:
         sphere_centers: ``[E, 2, 3]`` the scenes' sphere centres (m, world).
         tree_options: the run's resolved RMP-tree options as JSON (``"null"``: no tree, VICES);
             ``variant``: how they differ from today's defaults (:func:`trainers.config.tree_variant`; ``""``: not).
+        first_collision: ``[E, 2]`` geom names of each episode's first collision (the robot's geom first; ``""``:
+            none), ``first_collision_kind``: ``[E]`` its kind (:data:`rmp_torch.schema.COLLISION_KINDS`; ``""``: none).
+        collision_kinds: ``[E, K]`` collision onsets per episode by kind (columns :data:`rmp_torch.schema.COLLISION_KINDS`;
+            each row sums to ``collisions``).  The three default to "no collision" (a result built by hand).
     """
 
     task: str
@@ -90,6 +99,18 @@ class EvalResult:
     sphere_centers: np.ndarray
     tree_options: str = "null"
     variant: str = ""
+    first_collision: np.ndarray | None = None
+    first_collision_kind: np.ndarray | None = None
+    collision_kinds: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.rewards)
+        if self.first_collision is None:
+            self.first_collision = np.full((n, 2), "", dtype=str)
+        if self.first_collision_kind is None:
+            self.first_collision_kind = np.full(n, "", dtype=str)
+        if self.collision_kinds is None:
+            self.collision_kinds = np.zeros((n, len(COLLISION_KINDS)), dtype=np.int64)
 
 
 def validate_eval_config(cfg: DictConfig) -> None:
@@ -104,6 +125,8 @@ def validate_eval_config(cfg: DictConfig) -> None:
         raise ConfigError(f"'episode_steps' must be a positive integer or null, got {cfg.episode_steps!r}")
     if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
         raise ConfigError(f"'seed' must be a non-negative integer, got {cfg.seed!r}")
+    if not isinstance(cfg.get("split_collisions", False), bool):
+        raise ConfigError(f"'split_collisions' must be true or false, got {cfg.split_collisions!r}")
     if cfg.all:
         if not Path(cfg.results_dir).is_dir():
             raise ConfigError(f"'results_dir' {cfg.results_dir!r} is not a directory")
@@ -177,11 +200,17 @@ def evaluate_checkpoint(
             out["lengths"].append(nxt.get("step_count")[rows, end, 0].numpy())
             out["collisions"].append(nxt.get(("safety", "collision_count"))[rows, end, 0].numpy())
             out["joint_limits"].append(nxt.get(("safety", "joint_limit_count"))[rows, end, 0].numpy())
+            out["first_collision_geoms"].append(nxt.get(("safety", "first_collision_geoms"))[rows, end].numpy())
+            out["collision_kinds"].append(nxt.get(("safety", "collision_kind_counts"))[rows, end].numpy())
             alive = torch.arange(done.shape[-1])[None] <= end[:, None]  # steps inside the episode
             hit = nxt.get(("safety", "collision"))[..., 0] & alive
             out["forces"].append(nxt.get(("safety", "collision_force"))[..., 0][hit].numpy())
+    safety = env.base_env.safety  # names the geom ids (envs.safety.SafetyMonitor)
     env.close()
     take = {key: np.concatenate(value)[:episodes] for key, value in out.items() if key != "forces"}
+    pairs = take["first_collision_geoms"]
+    first_names = np.array([[safety.geom_name(g) for g in pair] for pair in pairs], dtype=str).reshape(-1, 2)
+    first_kinds = np.array([safety.pair_kind(int(a), int(b)) for a, b in pairs], dtype=str)
     return EvalResult(
         task=cfg.task.name,
         controller=cfg.controller.name,
@@ -195,6 +224,9 @@ def evaluate_checkpoint(
         forces=np.concatenate(out["forces"]).astype(np.float64) if out["forces"] else np.zeros(0),
         sphere_centers=take["sphere_centers"],
         **_tree_fields(cfg),
+        first_collision=first_names,
+        first_collision_kind=first_kinds,
+        collision_kinds=take["collision_kinds"].astype(np.int64),
     )
 
 
@@ -266,6 +298,9 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
         joint_limits=result.joint_limits,
         forces=result.forces,
         sphere_centers=result.sphere_centers,
+        first_collision=result.first_collision,
+        first_collision_kind=result.first_collision_kind,
+        collision_kinds=result.collision_kinds,
         tree_options=np.array(result.tree_options),
         checkpoint_sha256=np.array(digest),
         evaluator_version=np.array(EVALUATOR_VERSION),
@@ -274,8 +309,9 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
 
 
 #: Bumped whenever the protocol's outcome for a given checkpoint changes (scenes, episode end, metrics): caches
-#: written by another version are not reused.
-EVALUATOR_VERSION = 2
+#: written by another version are not reused.  3: the results carry each episode's first collision and its
+#: collisions by kind.
+EVALUATOR_VERSION = 3
 
 
 def _read_cache(cache: Path, tree: dict[str, str], digest: str | None) -> dict[str, Any] | None:
@@ -295,10 +331,15 @@ def _read_cache(cache: Path, tree: dict[str, str], digest: str | None) -> dict[s
         same_tree = tree["tree_options"] in _TREES_BEFORE_THE_KEY
     if not same_tree:
         return None
-    arrays = {k: data[k] for k in ("rewards", "lengths", "collisions", "joint_limits", "forces", "sphere_centers")}
+    if not all(k in data for k in _COLLISION_RECORDS):  # written before the results carried them
+        return None
+    arrays = {k: data[k] for k in ("rewards", "lengths", "collisions", "joint_limits", "forces", "sphere_centers", *_COLLISION_RECORDS)}
     meta = {"task": str(data["task"].item()), "controller": str(data["controller"].item())}
     return {**meta, "seed": int(data["seed"].item()), "frames": int(data["frames"].item()), **arrays}
 
+
+#: The collision records of :class:`EvalResult` a cache must hold to be reused.
+_COLLISION_RECORDS = ("first_collision", "first_collision_kind", "collision_kinds")
 
 #: The trees a cache written before the tree options were stored can hold, in the stored (canonical, JSON) form:
 #: no tree (VICES) or LEGACY_TREE_OPTIONS (every RMP-VICES run of that time; :func:`trainers.config.canonical_tree_options`
@@ -307,11 +348,13 @@ _TREES_BEFORE_THE_KEY = frozenset({json.dumps(None), json.dumps(LEGACY_TREE_OPTI
 
 
 # ---- Table I ---------------------------------------------------------------------------------------
-def table_rows(results: list[EvalResult]) -> list[dict[str, object]]:
+def table_rows(results: list[EvalResult], split_collisions: bool = False) -> list[dict[str, object]]:
     """Table I rows per (controller, tree variant, task, training frames): episodes of its checkpoints (seeds) pooled.
 
     Runs of different budgets, or trained with different RMP trees, are never pooled (a results tree may hold
-    both, e.g. ``results/b160``); a row's ``controller`` carries a non-default tree as ``rmp_vices [variant]``."""
+    both, e.g. ``results/b160``); a row's ``controller`` carries a non-default tree as ``rmp_vices [variant]``.
+    ``split_collisions``: also the collisions per 100 episodes of each kind (:data:`KIND_COLUMNS`; they add up
+    to ``collisions_per_100``)."""
     groups: dict[tuple[str, str, int], list[EvalResult]] = defaultdict(list)
     for r in results:
         groups[(_label(r), r.task, int(r.frames))].append(r)
@@ -336,6 +379,9 @@ def table_rows(results: list[EvalResult]) -> list[dict[str, object]]:
                 "joint_limits_per_100": 100.0 * float(sum(r.joint_limits.sum() for r in rs)) / n,
             }
         )
+        if split_collisions:
+            by_kind = sum(r.collision_kinds.sum(axis=0) for r in rs)
+            rows[-1].update({column: 100.0 * float(count) / n for column, count in zip(KIND_COLUMNS, by_kind)})
     return rows
 
 
@@ -356,25 +402,35 @@ _NAMES = {
 
 
 def write_table(rows: list[dict[str, object]], out_dir: Path) -> tuple[Path, Path]:
-    """``table_i.md`` and ``table_i.csv`` in ``out_dir``."""
+    """``table_i.md`` and ``table_i.csv`` in ``out_dir``; with a column per collision kind when the rows hold them
+    (``table_rows(..., split_collisions=True)``)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, md_path = out_dir / "table_i.csv", out_dir / "table_i.md"
+    split = bool(rows) and all(column in rows[0] for column in KIND_COLUMNS)
     with csv_path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=TABLE_COLUMNS)
+        writer = csv.DictWriter(f, fieldnames=TABLE_COLUMNS + (KIND_COLUMNS if split else ()))
         writer.writeheader()
         writer.writerows(rows)
+    kinds = "".join(f" {kind.replace('_', ' ')} |" for kind in COLLISION_KINDS) if split else ""
     lines = [
-        "| controller | task | training frames | avg reward | collisions | joint-limit events | runs | episodes |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| controller | task | training frames | avg reward | collisions |{kinds} joint-limit events | runs | episodes |",
+        "|---|---|---|---|---|" + "---|" * (len(COLLISION_KINDS) if split else 0) + "---|---|---|",
     ]
     for r in rows:
+        by_kind = "".join(f" {r[column]:.0f} |" for column in KIND_COLUMNS) if split else ""
         lines.append(
             f"| {_name(str(r['controller']))} | {_NAMES.get(r['task'], r['task'])} | {_frames_label(int(r['frames']))} "
-            f"| {r['reward_mean']:.0f} ± {r['reward_std']:.0f} | {r['collisions_per_100']:.0f} | {r['joint_limits_per_100']:.0f} "
+            f"| {r['reward_mean']:.0f} ± {r['reward_std']:.0f} | {r['collisions_per_100']:.0f} |{by_kind} {r['joint_limits_per_100']:.0f} "
             f"| {r['runs']} | {r['episodes']} |"
         )
     lines.append("")
     lines.append("Collisions and joint-limit events per 100 episodes (each ends its episode); reward: mean ± std over episodes.")
+    if split:
+        lines.append(
+            "Collisions by what the robot touched (the contact pushing hardest at the event's onset): obstacle (an evaluation "
+            "sphere), environment (floor, table, pedestal, door frame), task object (door panel or handle, block, by a part "
+            "other than the hand), self (the robot itself)."
+        )
     md_path.write_text("\n".join(lines) + "\n")
     return md_path, csv_path
 
@@ -399,14 +455,18 @@ def budget_keys(results: list[EvalResult]) -> list[str]:
 
 
 def write_episodes(results: list[EvalResult], path: Path) -> Path:
-    """One CSV row per evaluated episode."""
+    """One CSV row per evaluated episode: its outcome, then its first collision (geom names, the robot's first, and
+    kind; empty without one) and its collisions by kind."""
     with path.open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["controller", "task", "seed", "episode", "reward", "length", "collisions", "joint_limits", "checkpoint"])
+        header = ["controller", "task", "seed", "episode", "reward", "length", "collisions", "joint_limits", "checkpoint"]
+        header += ["first_collision_geom1", "first_collision_geom2", "first_collision_kind", *(f"collisions_{k}" for k in COLLISION_KINDS)]
+        writer.writerow(header)
         for r in results:
             for k in range(len(r.rewards)):
                 writer.writerow(
                     [r.controller, r.task, r.seed, k, r.rewards[k], r.lengths[k], r.collisions[k], r.joint_limits[k], r.checkpoint]
+                    + [*r.first_collision[k], r.first_collision_kind[k], *r.collision_kinds[k].tolist()]
                 )
     return path
 
@@ -473,7 +533,7 @@ def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
         )
         for path in checkpoints
     ]
-    md, csv_path = write_table(table_rows(results), out_dir)
+    md, csv_path = write_table(table_rows(results, split_collisions=bool(cfg.get("split_collisions", False))), out_dir)
     outputs: dict[str, Path | str] = {
         "table_md": md,
         "table_csv": csv_path,
