@@ -287,3 +287,18 @@ def test_geom_names() -> None:
     assert env.safety.geom_name(-1) == ""
     with pytest.raises(IndexError):
         env.safety.geom_name(m.ngeom)
+
+
+def test_batch_metrics_count_collisions_by_kind() -> None:
+    """A collected-like batch ``[N, T]`` of a real rollout: the forearm on the table (env 0, one onset), a sphere on the
+    hand (env 1, termination off: one onset held over the steps); the batch's onsets by kind add up to its collisions."""
+    from trainers.metrics import batch_metrics
+
+    env = BlockEnv(2, seed=0, terminate_on_collision=False)
+    env.reset()
+    set_posture(env, 0, FOREARM_ON_TABLE_Q)
+    place_sphere(env, 1, env.arm.ee_position[1].copy())
+    batch = env.rollout(3, hold, auto_reset=False, tensordict=env.current_state())
+    m = batch_metrics(batch)
+    assert m["collisions"] == 2.0
+    assert [m[f"collisions_{kind}"] for kind in COLLISION_KINDS] == [1.0, 1.0, 0.0, 0.0]

@@ -5,13 +5,16 @@ Safety events are counted from the env's running per-episode counters: the event
 before the step, 0 after a reset), so an event is counted once at its onset even when the episode
 goes on (termination switched off) and never twice across an auto-reset.  Contact forces are those of
 the agent steps that had a collision (``collision_force``: the largest counted contact normal force
-over the step's ticks, N).
+over the step's ticks, N).  Collisions by kind (``collisions_obstacle``, … of :data:`rmp_torch.schema.COLLISION_KINDS`)
+come the same way from the env's ``("safety", "collision_kind_counts")``, when the batch holds them.
 """
 
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
+
+from rmp_torch.schema import COLLISION_KINDS
 
 #: Quantiles of the collision-force distribution logged per batch.
 FORCE_QUANTILES = (0.5, 0.9, 0.99)
@@ -46,7 +49,8 @@ def batch_metrics(batch: TensorDictBase) -> dict[str, float]:
       ``episode_length`` their mean length (agent steps), ``episodes`` their number;
     * ``step_reward`` — mean reward per agent step;
     * ``collisions``, ``joint_limits`` — safety-event onsets in the batch; ``diverged`` — agent steps
-      with a diverged (reset) simulation;
+      with a diverged (reset) simulation; ``collisions_{kind}`` — the collision onsets by kind (they add up to
+      ``collisions``; only for a batch with ``("safety", "collision_kind_counts")``);
     * ``collision_force_{mean,max,p50,p90,p99}`` — contact forces of the colliding agent steps (N);
     * ``clipped_fraction`` — mean share of joint torques clipped to the actuator limits.
     """
@@ -59,6 +63,9 @@ def batch_metrics(batch: TensorDictBase) -> dict[str, float]:
     out["collisions"] = float(_events(batch, "collision_count").sum().item())
     out["joint_limits"] = float(_events(batch, "joint_limit_count").sum().item())
     out["diverged"] = float(batch.get(("next", "safety", "diverged")).sum().item())
+    if ("safety", "collision_kind_counts") in batch.keys(True, True):
+        by_kind = _events(batch, "collision_kind_counts").reshape(-1, len(COLLISION_KINDS)).sum(0)
+        out.update({f"collisions_{kind}": float(count) for kind, count in zip(COLLISION_KINDS, by_kind.tolist())})
     out.update(force_stats(collision_forces(batch)))
     clipped = batch.get(("next", "controller", "clipped_fraction"), None)
     if clipped is not None:
