@@ -29,7 +29,7 @@ vectorised numpy for events and rewards, and one tensor conversion per dtype
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import mujoco
 import numpy as np
@@ -37,10 +37,11 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
-from envs import scene
+from envs import scene as mjscene
 from envs.gather import ArmState, StateGather
 from envs.layout import Outputs, build_specs
 from envs.safety import SafetyMonitor
+from envs.scene_spec import SceneSpec, resolve_scene
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 
@@ -73,9 +74,14 @@ class JacoBatchedEnv(EnvBase):
         device: device of the outputs.
         seed: seed for :meth:`set_seed` (``None``: fresh OS entropy).
         robot: the robot (default :func:`rmp_torch.robots.jaco2`).
+        scene: the obstacle spheres (:class:`envs.scene_spec.SceneSpec`, or a mapping of its fields; default
+            :data:`envs.scene_spec.PAPER_SCENE`, 2 static spheres of 5 cm): the slot count ``S`` and the geoms' radii
+            of the model, the task's sampling volume and clearance, and the spheres' motion.  Moving spheres follow
+            their motion law in every MuJoCo step (mocap positions) and publish their centres and exact velocities
+            (``("obstacles", "sphere_velocities")``) every tick; static ones publish zero velocities.
     """
 
-    #: sphere obstacle slots ``S`` (mocap spheres, parked when unused) and plane slots ``P``.
+    #: sphere obstacle slots ``S`` (mocap spheres, parked when unused; an env's own is its scene's) and plane slots ``P``.
     n_spheres: int = 2
     n_planes: int = 1
     #: length ``D`` of the agent's observation vector.
@@ -101,7 +107,10 @@ class JacoBatchedEnv(EnvBase):
         device: torch.device | str = "cpu",
         seed: int | None = None,
         robot: SerialRobot | None = None,
+        scene: SceneSpec | Mapping | None = None,
     ) -> None:
+        self.scene = resolve_scene(scene)
+        self.n_spheres = self.scene.spheres
         if num_envs < 1 or substeps < 1 or max_ticks < 1 or ticks_per_agent_step < 1:
             raise ValueError("num_envs, substeps, max_ticks and ticks_per_agent_step must be >= 1")
         if not dtype.is_floating_point:
@@ -125,12 +134,12 @@ class JacoBatchedEnv(EnvBase):
         self._np_dtype = torch.empty((), dtype=dtype).numpy().dtype
         self.robot = robot if robot is not None else jaco2()
 
-        spec = scene.robot_scene_spec(self.robot, base_pos, base_quat)
-        scene.add_obstacle_slots(spec, self.n_spheres)
+        spec = mjscene.robot_scene_spec(self.robot, base_pos, base_quat)
+        mjscene.add_obstacle_slots(spec, self.n_spheres, self.scene.radii())
         self._build_task_scene(spec)
         self._allowed_pairs = list(self._allowed_contact_pairs())
         for k, (a, b) in enumerate(self._allowed_pairs):
-            scene.add_pair_contact_sensor(spec, f"rmp_allowed_contact_{k}", a, b)
+            mjscene.add_pair_contact_sensor(spec, f"rmp_allowed_contact_{k}", a, b)
         self.model = spec.compile()
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
         self._index_model()
@@ -190,6 +199,9 @@ class JacoBatchedEnv(EnvBase):
         self.sphere_mask[ids] = mask
         for i in ids:
             self._place_spheres(int(i))
+        if self._moving:  # the motion goes on from the new centres: c(t_now) = centers
+            offsets, _ = self.scene.offsets(self._tick_time(self.ticks[ids]), self._sphere_dirs[ids])
+            self._sphere_origin[ids] = self.sphere_centers[ids] - offsets * self.sphere_mask[ids, :, None]
         self._write_static_outputs(ids)
         self.refresh(ids)
 
@@ -217,13 +229,14 @@ class JacoBatchedEnv(EnvBase):
         self._q0, self._v0 = int(model.jnt_qposadr[joint_ids[0]]), int(vadr[0])
         if model.nu < dof or not np.array_equal(model.actuator_trnid[:dof, 0], joint_ids):
             raise ValueError("the scene's first actuators must be the robot's motors, in joint order")
-        if model.sensor(f"{scene.SENSOR_Q}_{robot.joint_names[0]}").adr[0] != 0:
-            raise ValueError("the robot's sensors must come first in the scene (scene.robot_scene_spec adds them)")
+        if model.sensor(f"{mjscene.SENSOR_Q}_{robot.joint_names[0]}").adr[0] != 0:
+            raise ValueError("the robot's sensors must come first in the scene (envs.scene.robot_scene_spec adds them)")
         self.torque_limits = np.asarray(robot.torque_limits, dtype=np.float64)
         self._torque_low = -self.torque_limits
-        self._robot_geoms = scene.robot_geom_mask(model, robot)
-        self._sphere_mocap = [int(model.body_mocapid[model.body(scene.obstacle_body_name(s)).id]) for s in range(self.n_spheres)]
-        self._sphere_radius = np.array([model.geom(scene.obstacle_geom_name(s)).size[0] for s in range(self.n_spheres)])
+        self._robot_geoms = mjscene.robot_geom_mask(model, robot)
+        self._sphere_mocap = [int(model.body_mocapid[model.body(mjscene.obstacle_body_name(s)).id]) for s in range(self.n_spheres)]
+        self._sphere_mocap_ids = np.asarray(self._sphere_mocap, dtype=np.int64)
+        self._sphere_radius = np.array([model.geom(mjscene.obstacle_geom_name(s)).size[0] for s in range(self.n_spheres)])
         base = model.body(robot.base_body).id
         data = mujoco.MjData(model)
         mujoco.mj_kinematics(model, data)
@@ -252,8 +265,12 @@ class JacoBatchedEnv(EnvBase):
         self.arm: ArmState = self._gatherer.arm
 
         # task-owned obstacle geometry (rows rewritten on reset)
-        self.sphere_centers = np.tile(np.asarray(scene.PARKED_POSITION), (n, s, 1))
+        self.sphere_centers = np.tile(np.asarray(mjscene.PARKED_POSITION), (n, s, 1))
         self.sphere_mask = np.zeros((n, s))
+        # moving spheres (scene.motion): centres at t = 0 of the episode and unit directions of the motion
+        self._moving = self.scene.moving and s > 0
+        self._sphere_origin = self.sphere_centers.copy()
+        self._sphere_dirs = np.zeros((n, s, 3))
         self.plane_points = np.zeros((n, p, 3))
         self.plane_normals = np.tile([0.0, 0.0, 1.0], (n, p, 1))
         self.plane_mask = np.zeros((n, p))
@@ -342,6 +359,9 @@ class JacoBatchedEnv(EnvBase):
         holds the forces the solver applied to them in this substep.
         """
         m, step1, step2, check_contacts = self.model, mujoco.mj_step1, mujoco.mj_step2, self.safety.check_contacts
+        if self._moving:
+            self._simulate_moving(env_ids)
+            return
         items = zip(self.datas, self._ctrl_views, self._ctrl_rows)
         if env_ids is not None:
             items = [(self.datas[i], self._ctrl_views[i], self._ctrl_rows[i]) for i in env_ids]
@@ -361,6 +381,37 @@ class JacoBatchedEnv(EnvBase):
                     check_contacts(d)
                 step1(m, d)
 
+    def _tick_time(self, ticks: np.ndarray) -> np.ndarray:
+        """Simulated time (s) of an episode after ``ticks`` control ticks."""
+        return (np.asarray(ticks) * self.substeps) * self.model.opt.timestep
+
+    def _sphere_positions(self, env_ids: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centres and velocities ``[k, ..., S, 3]`` of the spheres of ``env_ids`` at times ``t [k, ...]`` (s); parked
+        (masked-out) spheres stay where they are, at rest."""
+        extra = (1,) * (np.ndim(t) - 1)
+        k, s = len(env_ids), self.n_spheres
+        offsets, velocities = self.scene.offsets(t, self._sphere_dirs[env_ids].reshape(k, *extra, s, 3))
+        live = self.sphere_mask[env_ids].reshape(k, *extra, s, 1)
+        return self._sphere_origin[env_ids].reshape(k, *extra, s, 3) + offsets * live, velocities * live
+
+    def _simulate_moving(self, env_ids: np.ndarray | None) -> None:
+        """:meth:`_simulate` with moving spheres: before each ``mj_step1`` (kinematics and collisions of the new state),
+        the mocap spheres are put where their motion has them at that step's time."""
+        m, step1, step2, check_contacts = self.model, mujoco.mj_step1, mujoco.mj_step2, self.safety.check_contacts
+        ids = np.arange(self.num_envs) if env_ids is None else np.asarray(env_ids, dtype=int)
+        steps = self.ticks[ids, None] * self.substeps + np.arange(1, self.substeps + 1)  # [k, substeps] MuJoCo steps
+        positions, _ = self._sphere_positions(ids, steps * self.model.opt.timestep)
+        mocap = self._sphere_mocap_ids
+        for row, i in enumerate(ids):
+            d = self.datas[i]
+            self._ctrl_views[i][...] = self._ctrl_rows[i]
+            for j in range(self.substeps):
+                step2(m, d)
+                if d.ncon:
+                    check_contacts(d)
+                d.mocap_pos[mocap] = positions[row, j]
+                step1(m, d)
+
     def _gather_state(self) -> None:
         """Copy sensors, bias forces, sparse inertia and warning counters of all envs into ``self._gather``
         (one C loop), then unpack the rotation and the dense mass matrix (:class:`envs.gather.StateGather`)."""
@@ -369,7 +420,7 @@ class JacoBatchedEnv(EnvBase):
     def _place_spheres(self, i: int) -> None:
         d = self.datas[i]
         parked = self.sphere_mask[i] == 0
-        self.sphere_centers[i][parked] = scene.PARKED_POSITION
+        self.sphere_centers[i][parked] = mjscene.PARKED_POSITION
         for s, mocap in enumerate(self._sphere_mocap):
             d.mocap_pos[mocap] = self.sphere_centers[i, s]
 
@@ -385,6 +436,9 @@ class JacoBatchedEnv(EnvBase):
         self._reset_task(env_ids)
         for i in env_ids:
             self._place_spheres(int(i))
+            if self._moving:  # drawn after the task's draws, so a static scene's streams are untouched
+                self._sphere_dirs[i] = self.scene.directions(self.rngs[i])
+                self._sphere_origin[i] = self.sphere_centers[i]
             mujoco.mj_forward(self.model, self.datas[i])
         self.ticks[env_ids] = 0
         self.safety.reset(env_ids)
@@ -444,10 +498,15 @@ class JacoBatchedEnv(EnvBase):
 
     def _write_dynamic_outputs(self) -> None:
         """Per-tick float outputs not unpacked by :meth:`_gather_state`: q, q̇, EE position, bias, observation
-        (and moving planes, :meth:`_update_planes`)."""
+        (and moving spheres' centres and velocities, moving planes, :meth:`_update_planes`)."""
         self._state_block[:] = self._gather[:, : self._state_block.shape[1]]
         self._outv[("robot", "bias")][:] = self.arm.bias
         self._write_observation(self._outv["observation"])
+        if self._moving:
+            ids = np.arange(self.num_envs)
+            self.sphere_centers[:], velocities = self._sphere_positions(ids, self._tick_time(self.ticks))
+            self._outv[("obstacles", "sphere_centers")][:] = self.sphere_centers
+            self._outv[("obstacles", "sphere_velocities")][:] = velocities
         if self._update_planes():
             self._outv[("obstacles", "plane_points")][:] = self.plane_points
             self._outv[("obstacles", "plane_normals")][:] = self.plane_normals

@@ -6,7 +6,7 @@ base env (``envs/base.py``) owns the ``MjData`` and calls these; nothing here ne
 Layout (world frame, metres): the work cell of :mod:`envs.workcell` (floor ``z = 0``, the robot base at
 :data:`envs.workcell.BASE_POS` = ``(0, 0, 0.80)`` on a pedestal, table top at ``z = 0.75`` spanning
 ``x ∈ [0.15, 0.95]``, ``y ∈ [-0.6, 0.6]``), a 5 cm cube (0.3 kg, free joint) on the table, a goal
-marker (a mocap body carrying a non-colliding site) and 2 mocap obstacle slots parked at ``z = -10``.
+marker (a mocap body carrying a non-colliding site) and the mocap obstacle slots (2 in the paper's scene) parked at ``z = -10``.
 The table top is the RMP tree's plane (:func:`block_planes`).
 
 :func:`build_block_spec` builds the whole scene; :func:`add_block_task` adds only the pedestal, table,
@@ -21,9 +21,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from envs.scene_spec import SceneSpec
 from envs.workcell import (
     BASE_Z,
     N_OBSTACLE_SLOTS,
+    OBSTACLE_CLEARANCE,
     OBSTACLE_RADIUS,
     TABLE_EXTENT,
     TABLE_TOP_Z,
@@ -53,10 +55,16 @@ GOAL_DISTANCE = (0.10, 0.20)
 #: Geoms that the hand may touch without it being a collision (the block it pushes).
 BLOCK_TASK_GEOMS = frozenset({"block_geom"})
 
-#: Bounding volume of the block task's obstacle centres ``[[x0, y0, z0], [x1, y1, z1]]``, m: above the
-#: table around the push region, where the arm passes. Rejection removes the push corridor, the table
-#: and the arm at home.
-BLOCK_OBSTACLE_VOLUME = np.array([[0.20, -0.45, TABLE_TOP_Z + OBSTACLE_RADIUS], [0.75, 0.45, BASE_Z + 0.40]])
+
+def block_obstacle_volume(radius: float = OBSTACLE_RADIUS) -> np.ndarray:
+    """Bounding volume of the block task's obstacle centres ``[[x0, y0, z0], [x1, y1, z1]]``, m, for spheres of ``radius``
+    (the smallest, for several): above the table around the push region, where the arm passes, from one radius above
+    the table top. Rejection removes the push corridor, the table and the arm at home."""
+    return np.array([[0.20, -0.45, TABLE_TOP_Z + radius], [0.75, 0.45, BASE_Z + 0.40]])
+
+
+#: :func:`block_obstacle_volume` of the paper's 5 cm spheres.
+BLOCK_OBSTACLE_VOLUME = block_obstacle_volume(OBSTACLE_RADIUS)
 #: Radius of the corridor kept free around the block's path, m: the larger of the block's
 #: circumradius (√3 · 2.5 cm ≈ 4.3 cm) and the hand's capsule radius (4.5 cm), plus 3 cm margin.
 BLOCK_PATH_RADIUS = max(np.sqrt(3.0) * BLOCK_HALF, 0.045) + 0.03
@@ -90,14 +98,15 @@ def add_block_task(spec: mujoco.MjSpec) -> None:
     goal.add_site(name="goal_site", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[GOAL_TOLERANCE, 0, 0], rgba=[0.1, 0.9, 0.1, 0.4])
 
 
-def build_block_spec(robot: SerialRobot | None = None) -> mujoco.MjSpec:
-    """The block-pushing scene: the arm (base at :data:`envs.workcell.BASE_POS`), floor, pedestal, table, block, goal, 2 obstacle slots.
+def build_block_spec(robot: SerialRobot | None = None, scene_spec: SceneSpec | None = None) -> mujoco.MjSpec:
+    """The block-pushing scene: the arm (base at :data:`envs.workcell.BASE_POS`), floor, pedestal, table, block, goal, and
+    the obstacle slots of ``scene_spec`` (default :data:`envs.scene_spec.PAPER_SCENE`: 2 spheres of 5 cm).
 
-    Names as in :func:`add_block_task`, plus geom ``floor`` and the mocap bodies ``obstacle_0/1``
-    (geoms ``obstacle_0/1_geom``). The robot comes first (``qpos[0:7]``); the block's free joint
+    Names as in :func:`add_block_task`, plus geom ``floor`` and the mocap bodies ``obstacle_{k}``
+    (geoms ``obstacle_{k}_geom``). The robot comes first (``qpos[0:7]``); the block's free joint
     follows (``qpos[7:14]``, ``qvel[7:13]``). Time step 2 ms. Compile with ``spec.compile()``.
     """
-    return task_scene_spec(robot, add_block_task)
+    return task_scene_spec(robot, add_block_task, scene_spec)
 
 
 def block_planes() -> tuple[np.ndarray, np.ndarray]:
@@ -226,22 +235,37 @@ def block_path_segments(block: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray
     return np.stack([stance, stance]), np.stack([goal, top])
 
 
-def block_obstacle_ok(centres: np.ndarray, block: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """``[M]`` bool: sphere centres ``[M, 3]`` that keep clear of the block's corridor (:func:`block_path_segments`,
-    by :data:`BLOCK_PATH_RADIUS`), the table and the arm at home (:func:`envs.workcell.workcell_obstacle_ok`)."""
+def block_obstacle_ok(
+    centres: np.ndarray, block: np.ndarray, goal: np.ndarray, radius: float = OBSTACLE_RADIUS, clearance: float = OBSTACLE_CLEARANCE
+) -> np.ndarray:
+    """``[M]`` bool: sphere centres ``[M, 3]`` (radius ``radius``, m) that keep clear of the block's corridor
+    (:func:`block_path_segments`, by :data:`BLOCK_PATH_RADIUS`), the table and the arm at home
+    (:func:`envs.workcell.workcell_obstacle_ok`, by ``clearance``)."""
     centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
-    r = OBSTACLE_RADIUS
+    r = radius
     a, b = block_path_segments(block, goal)
     d_path = segment_distance(centres[:, None, :], a[None], b[None]).min(axis=1)
     ok = d_path >= r + BLOCK_PATH_RADIUS
-    ok &= workcell_obstacle_ok(centres)
+    ok &= workcell_obstacle_ok(centres, r, clearance)
     return ok
 
 
-def sample_block_obstacles(rng: np.random.Generator, block: np.ndarray, goal: np.ndarray, n: int = N_OBSTACLE_SLOTS) -> np.ndarray:
-    """``[n, 3]`` obstacle centres (world, m; radius :data:`OBSTACLE_RADIUS`) for the block task's evaluation scenes.
+def sample_block_obstacles(
+    rng: np.random.Generator,
+    block: np.ndarray,
+    goal: np.ndarray,
+    n: int = N_OBSTACLE_SLOTS,
+    radii: float | np.ndarray = OBSTACLE_RADIUS,
+    volume: np.ndarray | None = None,
+    clearance: float = OBSTACLE_CLEARANCE,
+) -> np.ndarray:
+    """``[n, 3]`` obstacle centres (world, m; radius ``radii``: one or ``[n]``) for the block task's evaluation scenes.
 
-    Uniform in :data:`BLOCK_OBSTACLE_VOLUME`, rejecting centres that fail :func:`block_obstacle_ok` or
-    overlap another obstacle. The same ``rng`` state (and task) gives the same centres.
+    Uniform in ``volume`` (default :func:`block_obstacle_volume` of the smallest radius), rejecting centres that fail
+    :func:`block_obstacle_ok` (with ``clearance``) or overlap another obstacle. The same ``rng`` state (and task)
+    gives the same centres.
     """
-    return rejection_sample(rng, BLOCK_OBSTACLE_VOLUME, n, lambda c: block_obstacle_ok(c, block, goal))
+    if volume is None:
+        volume = block_obstacle_volume(float(np.min(radii)) if n else OBSTACLE_RADIUS)
+    keep = lambda c, r: block_obstacle_ok(c, block, goal, r, clearance)  # noqa: E731
+    return rejection_sample(rng, volume, n, keep, radii=radii, clearance=clearance)

@@ -19,8 +19,9 @@ into :class:`~envs.base.JacoBatchedEnv`:
   every other robot contact (table, pedestal, obstacles, self) is a collision;
 * RMP plane (``P = 1``, masked in): the table top (:func:`envs.block.block_planes`).
 
-Evaluation variant (``eval_obstacles=True``): 2 spheres of radius 5 cm per episode from
-:func:`envs.block.sample_block_obstacles` for that episode's block and goal (mask 1).
+Evaluation variant (``eval_obstacles=True``): the scene's spheres (``scene``, :class:`envs.scene_spec.SceneSpec`;
+the paper's: 2 of radius 5 cm) per episode from :func:`envs.block.sample_block_obstacles` for that episode's block
+and goal (mask 1), in the scene's volume (default :func:`envs.block.block_obstacle_volume`).
 Training variant: parked, mask 0.
 """
 
@@ -43,13 +44,14 @@ class BlockEnv(JacoBatchedEnv):
 
     Args:
         num_envs: ``N``.
-        eval_obstacles: 2 random spheres per episode (evaluation scenes) instead of parking them.
+        eval_obstacles: the scene's random spheres per episode (evaluation scenes) instead of parking them.
         reward_config: the eq. 7 weights (:class:`envs.block.BlockReward`, validated).
+        scene: the obstacle spheres (:class:`envs.scene_spec.SceneSpec`, default the paper's 2 static 5 cm spheres).
         **kwargs: :class:`~envs.base.JacoBatchedEnv` options (substeps, max_ticks, seed, …);
             ``base_pos`` defaults to :data:`envs.workcell.BASE_POS`.
     """
 
-    n_spheres = workcell.N_OBSTACLE_SLOTS
+    n_spheres = workcell.N_OBSTACLE_SLOTS  # the paper scene's; an instance's is its scene's
     n_planes = 1
     observation_size = block.BLOCK_OBS_DIM
 
@@ -84,6 +86,9 @@ class BlockEnv(JacoBatchedEnv):
         self.plane_points[:] = points
         self.plane_normals[:] = normals
         self.plane_mask[:] = 1.0
+        # the scene's sampling: the compiled geoms' radii, its volume (None: the block's own) and clearance
+        volume = None if self.scene.volume is None else self.scene.volume_or(block.BLOCK_OBSTACLE_VOLUME)
+        self._sampling = (self._sphere_radius, volume, self.scene.clearance_or(workcell.OBSTACLE_CLEARANCE))
 
     def set_task(self, env_ids: Sequence[int] | np.ndarray, block_pos: np.ndarray, goal_pos: np.ndarray) -> None:
         """Put the block of ``env_ids`` at rest at ``block_pos [k, 3]`` and the goal at ``goal_pos [k, 3]``
@@ -107,7 +112,7 @@ class BlockEnv(JacoBatchedEnv):
             start, goal = block.sample_block_task(rng)
             self._place_task(int(i), start, goal)
             if self.eval_obstacles:
-                self.sphere_centers[i] = block.sample_block_obstacles(rng, start, goal, self.n_spheres)
+                self.sphere_centers[i] = block.sample_block_obstacles(rng, start, goal, self.n_spheres, *self._sampling)
                 self.sphere_mask[i] = 1.0
             else:
                 self.sphere_mask[i] = 0.0

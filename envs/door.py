@@ -35,7 +35,7 @@ Layout (world frame, metres; the work cell of :mod:`envs.workcell`: the robot ba
 * Hinge ``door_hinge``: range ``0 … π/2`` rad, damping 10 N·m·s/rad (VICES, docs/modelling.md, Tasks),
   friction loss 1 N·m (so the door stays where it is left), armature 0.01 kg·m², no spring: the
   closed door rests on its lower limit.
-* Two obstacle slots (the work cell's mocap spheres), parked at ``z = -10`` when unused.
+* The obstacle slots (the work cell's mocap spheres; two of 5 cm in the paper's scene), parked at ``z = -10`` when unused.
 
 :func:`build_door_spec` builds the whole scene; :func:`add_door_task` adds only the pedestal, table
 and door to a spec that already holds the robot (base at :data:`envs.workcell.BASE_POS`), floor and
@@ -50,6 +50,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from envs.scene_spec import SceneSpec
 from envs.workcell import (
     BASE_Z,
     N_OBSTACLE_SLOTS,
@@ -151,15 +152,16 @@ def add_door_task(spec: mujoco.MjSpec) -> None:
     door.add_site(name="panel_site", pos=[0.0, 0.0, HANDLE_Z], size=[0.01, 0, 0])
 
 
-def build_door_spec(robot: SerialRobot | None = None) -> mujoco.MjSpec:
-    """The door-opening scene: the arm (base at :data:`envs.workcell.BASE_POS`), floor, pedestal, table, door, 2 obstacle slots.
+def build_door_spec(robot: SerialRobot | None = None, scene_spec: SceneSpec | None = None) -> mujoco.MjSpec:
+    """The door-opening scene: the arm (base at :data:`envs.workcell.BASE_POS`), floor, pedestal, table, door, the obstacle
+    slots of ``scene_spec`` (default :data:`envs.scene_spec.PAPER_SCENE`: 2 spheres of 5 cm).
 
     Names as in :func:`add_door_task`, plus geom ``floor`` and the mocap bodies
     :data:`envs.workcell.OBSTACLE_BODIES` (geoms :data:`envs.workcell.OBSTACLE_GEOMS`). The robot comes
     first, so its ``qpos``/``qvel`` are ``[0:7]`` and the hinge's is ``[7]``. Time step 2 ms (VICES).
     Compile with ``spec.compile()``.
     """
-    return task_scene_spec(robot, add_door_task)
+    return task_scene_spec(robot, add_door_task, scene_spec)
 
 
 def door_planes_from_angle(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -339,23 +341,29 @@ def handle_path_distance(points: np.ndarray, max_angle: float = HINGE_RANGE[1]) 
     return segment_distance(points[:, None, :], path[None, :-1], path[None, 1:]).min(axis=1)
 
 
-def door_obstacle_ok(centres: np.ndarray) -> np.ndarray:
-    """``[M]`` bool: sphere centres ``[M, 3]`` that keep clear of the swept door, the handle's path, the table,
-    the hinge post and the arm at home (each by its clearance, see the module constants)."""
+def door_obstacle_ok(centres: np.ndarray, radius: float = OBSTACLE_RADIUS, clearance: float = OBSTACLE_CLEARANCE) -> np.ndarray:
+    """``[M]`` bool: sphere centres ``[M, 3]`` (radius ``radius``, m) that keep clear of the swept door, the table, the hinge
+    post and the arm at home by ``clearance`` and of the handle's path by :data:`HANDLE_PATH_CLEARANCE`."""
     centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
-    r = OBSTACLE_RADIUS
-    ok = door_swing_distance(centres) >= r + OBSTACLE_CLEARANCE
+    r = radius
+    ok = door_swing_distance(centres) >= r + clearance
     ok &= handle_path_distance(centres) >= r + HANDLE_PATH_CLEARANCE
-    ok &= workcell_obstacle_ok(centres)
-    ok &= np.linalg.norm(centres[:, :2] - np.asarray(POST_XY), axis=-1) >= POST_RADIUS + r + OBSTACLE_CLEARANCE
+    ok &= workcell_obstacle_ok(centres, r, clearance)
+    ok &= np.linalg.norm(centres[:, :2] - np.asarray(POST_XY), axis=-1) >= POST_RADIUS + r + clearance
     return ok
 
 
-def sample_door_obstacles(rng: np.random.Generator, n: int = N_OBSTACLE_SLOTS) -> np.ndarray:
-    """``[n, 3]`` obstacle centres (world, m; radius :data:`OBSTACLE_RADIUS`) for the door task's evaluation scenes.
+def sample_door_obstacles(
+    rng: np.random.Generator,
+    n: int = N_OBSTACLE_SLOTS,
+    radii: float | np.ndarray = OBSTACLE_RADIUS,
+    volume: np.ndarray = DOOR_OBSTACLE_VOLUME,
+    clearance: float = OBSTACLE_CLEARANCE,
+) -> np.ndarray:
+    """``[n, 3]`` obstacle centres (world, m; radius ``radii``: one or ``[n]``) for the door task's evaluation scenes.
 
-    Uniform in :data:`DOOR_OBSTACLE_VOLUME`, rejecting centres that fail :func:`door_obstacle_ok` or
-    overlap another obstacle: the door can swing through its whole range and the hand can follow the
-    handle. The same ``rng`` state gives the same centres.
+    Uniform in ``volume`` (default :data:`DOOR_OBSTACLE_VOLUME`), rejecting centres that fail :func:`door_obstacle_ok`
+    (with ``clearance``) or overlap another obstacle: the door can swing through its whole range and the hand can
+    follow the handle. The same ``rng`` state gives the same centres.
     """
-    return rejection_sample(rng, DOOR_OBSTACLE_VOLUME, n, door_obstacle_ok)
+    return rejection_sample(rng, volume, n, lambda c, r: door_obstacle_ok(c, r, clearance), radii=radii, clearance=clearance)

@@ -21,8 +21,9 @@ them into :class:`~envs.base.JacoBatchedEnv`:
 * RMP planes (``P = 2``, both masked in): slot 0 the table top, slot 1 the panel's front face,
   rewritten after every tick from the hinge angle (:func:`envs.door.door_planes_from_angle`).
 
-Evaluation variant (``eval_obstacles=True``): 2 spheres of radius 5 cm per episode from
-:func:`envs.door.sample_door_obstacles` (``self.rngs[i]``; mask 1).  Training variant: parked, mask 0.
+Evaluation variant (``eval_obstacles=True``): the scene's spheres (``scene``, :class:`envs.scene_spec.SceneSpec`;
+the paper's: 2 of radius 5 cm) per episode from :func:`envs.door.sample_door_obstacles` (``self.rngs[i]``; mask 1),
+in the scene's volume (default :data:`envs.door.DOOR_OBSTACLE_VOLUME`).  Training variant: parked, mask 0.
 """
 
 from __future__ import annotations
@@ -44,13 +45,14 @@ class DoorEnv(JacoBatchedEnv):
 
     Args:
         num_envs: ``N``.
-        eval_obstacles: 2 random spheres per episode (evaluation scenes) instead of parking them.
+        eval_obstacles: the scene's random spheres per episode (evaluation scenes) instead of parking them.
         reward_config: the reward weights (:class:`envs.door.DoorReward`).
+        scene: the obstacle spheres (:class:`envs.scene_spec.SceneSpec`, default the paper's 2 static 5 cm spheres).
         **kwargs: :class:`~envs.base.JacoBatchedEnv` options (substeps, max_ticks, seed, …);
             ``base_pos`` defaults to :data:`envs.workcell.BASE_POS`.
     """
 
-    n_spheres = workcell.N_OBSTACLE_SLOTS
+    n_spheres = workcell.N_OBSTACLE_SLOTS  # the paper scene's; an instance's is its scene's
     n_planes = 2
     observation_size = door.DOOR_OBS_DIM
 
@@ -89,6 +91,9 @@ class DoorEnv(JacoBatchedEnv):
         self.plane_normals[:] = normals
         self.plane_mask[:] = 1.0
         self.plane_hand_contact[:, 1] = 1.0  # the hand may touch the panel (its door contacts are allowed pairs)
+        # the scene's sampling: the compiled geoms' radii, its volume and clearance (or the door's own)
+        volume = self.scene.volume_or(door.DOOR_OBSTACLE_VOLUME)
+        self._sampling = (self._sphere_radius, volume, self.scene.clearance_or(workcell.OBSTACLE_CLEARANCE))
 
     # ---- randomisation --------------------------------------------------------------------------
     def _reset_task(self, env_ids: np.ndarray) -> None:
@@ -97,7 +102,7 @@ class DoorEnv(JacoBatchedEnv):
             d.qpos[self._hinge_qpos] = 0.0  # closed, at rest (mj_resetData did it; explicit for clarity)
             d.qvel[self._hinge_dof] = 0.0
             if self.eval_obstacles:
-                self.sphere_centers[i] = door.sample_door_obstacles(self.rngs[i], self.n_spheres)
+                self.sphere_centers[i] = door.sample_door_obstacles(self.rngs[i], self.n_spheres, *self._sampling)
                 self.sphere_mask[i] = 1.0
             else:
                 self.sphere_mask[i] = 0.0

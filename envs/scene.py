@@ -2,7 +2,8 @@
 
 One compiled ``MjModel`` is shared by all N environments of a batch, so everything that differs
 between environments (obstacle and via-point positions) lives in **mocap** bodies, whose poses are
-per-``MjData`` state.  Obstacle spheres have a fixed radius (``geom_size`` is model data).
+per-``MjData`` state.  Obstacle spheres have fixed radii (``geom_size`` is model data): a scene's radii are
+chosen when its model is built (:class:`envs.scene_spec.SceneSpec`).
 
 Collision filtering (MuJoCo collides two geoms when ``contype_a & conaffinity_b`` or
 ``contype_b & conaffinity_a`` is non-zero).  The robot's capsules are ``contype = conaffinity = 1``
@@ -22,7 +23,7 @@ from rmp_torch.robots.serial_robot import SerialRobot
 
 #: Where unused obstacle / marker mocap bodies wait, m (world): far below the floor, out of reach.
 PARKED_POSITION = (0.0, 0.0, -10.0)
-#: Radius of every obstacle sphere, m (the paper's evaluation spheres).
+#: Radius of the paper's obstacle spheres, m (:data:`envs.scene_spec.PAPER_SCENE`'s); a scene's own radii are its spec's.
 OBSTACLE_RADIUS = 0.05
 FLOOR_CONTYPE = 2
 OBSTACLE_CONTYPE = 4
@@ -90,13 +91,17 @@ def add_lights(spec: mujoco.MjSpec) -> None:
     spec.worldbody.add_light(name="fill_light", pos=[-1.0, 1.0, 1.5], dir=[0.5, -0.5, -1.0], diffuse=[0.3, 0.3, 0.3])
 
 
-def add_obstacle_slots(spec: mujoco.MjSpec, n: int = 2, radius: float = OBSTACLE_RADIUS) -> list[str]:
-    """``n`` mocap bodies, each with a collidable sphere of ``radius`` m, parked at :data:`PARKED_POSITION`.
+def add_obstacle_slots(spec: mujoco.MjSpec, n: int = 2, radius: float | Sequence[float] = OBSTACLE_RADIUS) -> list[str]:
+    """``n`` mocap bodies, each with a collidable sphere of ``radius`` m (one for all, or ``[n]`` per slot), parked
+    at :data:`PARKED_POSITION`.
 
     Returns the body names (``obstacle_0`` …), in slot order.
     """
+    radii = np.broadcast_to(np.asarray(radius, dtype=np.float64), (n,)) if n else np.zeros(0)
+    if not (np.all(np.isfinite(radii)) and np.all(radii > 0)):
+        raise ValueError(f"'radius' of the obstacle slots must be finite and > 0 (m), got {radius!r}")
     names = []
-    for i in range(n):
+    for i, radius in enumerate(radii.tolist()):
         body = spec.worldbody.add_body(name=obstacle_body_name(i), mocap=True, pos=list(PARKED_POSITION))
         body.add_geom(
             name=obstacle_geom_name(i),

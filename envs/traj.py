@@ -80,25 +80,32 @@ def sample_spheres(
     obstacle_margin: float,
     arm_clearance: float,
     tries: int = 64,
+    radii: float | np.ndarray = scene.OBSTACLE_RADIUS,
+    sphere_clearance: float = 0.0,
 ) -> np.ndarray | None:
-    """``[n_spheres, 3]`` sphere centres (world, radius ``scene.OBSTACLE_RADIUS``) in the via-point box, or
-    ``None`` if the via points ``via [4, 3]`` leave no room (the caller then draws new via points).
+    """``[n_spheres, 3]`` sphere centres (world; radius ``radii``: one or ``[n_spheres]``, default
+    ``scene.OBSTACLE_RADIUS``) in the box ``via_low … via_high`` (base frame), or ``None`` if the via points
+    ``via [4, 3]`` leave no room (the caller then draws new via points).
 
-    Each sphere keeps ``radius + reach_threshold + obstacle_margin`` from every via point,
-    ``arm_clearance`` from the arm's capsules at home (``arm_capsules``: end points ``a, b [G, 3]`` and
-    radii ``[G]``, world) and does not overlap the spheres before it.
+    Sphere ``k`` keeps ``r_k + reach_threshold + obstacle_margin`` from every via point, ``arm_clearance`` from the
+    arm's capsules at home (``arm_capsules``: end points ``a, b [G, 3]`` and radii ``[G]``, world) and
+    ``sphere_clearance`` from the spheres before it (default 0: they may touch, not overlap).
     """
-    radius = scene.OBSTACLE_RADIUS
-    keep_out = radius + reach_threshold + obstacle_margin
+    if n_spheres == 0:
+        return np.zeros((0, 3))
+    radii = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n_spheres,))
     arm_a, arm_b, arm_radius = arm_capsules
     centers: list[np.ndarray] = []
-    for _ in range(n_spheres):
+    for k in range(n_spheres):
+        radius = float(radii[k])
+        keep_out = radius + reach_threshold + obstacle_margin
         # a batch of candidates at once; the first valid one (in draw order) is taken
         candidates = to_world(rng.uniform(via_low, via_high, size=(tries, 3)), base_position, base_rotation)
         ok = (np.linalg.norm(candidates[:, None] - via[None], axis=-1) >= keep_out).all(axis=1)
         ok &= (segment_distance(candidates, arm_a, arm_b) >= arm_radius + radius + arm_clearance).all(axis=1)
-        for other in centers:
-            ok &= np.linalg.norm(candidates - other, axis=-1) >= 2 * radius
+        for j, other in enumerate(centers):
+            gap = radii[j] + radius
+            ok &= np.linalg.norm(candidates - other, axis=-1) >= (gap + sphere_clearance if sphere_clearance else gap)
         valid = np.flatnonzero(ok)
         if len(valid) == 0:
             return None

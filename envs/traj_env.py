@@ -31,8 +31,10 @@ Evaluation variant (``eval_obstacles=True``): as in the paper, 2 spheres of radi
 same box (the arm's way between via points passes through it), at least
 ``0.05 (sphere) + 0.05 (reach radius) + obstacle_margin`` from every via point so the task stays
 solvable, not overlapping each other and clear of the arm at its home posture (so no episode starts
-in collision).  Training variant: the spheres are parked and masked out.  The floor is plane slot 0
-(point 0, normal +z, mask 1) for the RMP tree.
+in collision).  ``scene`` (:class:`envs.scene_spec.SceneSpec`) changes the count, radii (each sphere's
+keep-out uses its own), the box (``scene.volume``, base frame) and the clearance from the arm and between
+spheres (``scene.clearance``; default ``arm_clearance`` and 0).  Training variant: the spheres are parked
+and masked out.  The floor is plane slot 0 (point 0, normal +z, mask 1) for the RMP tree.
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ class TrajFollowEnv(JacoBatchedEnv):
         min_via_separation: minimal distance between consecutive via points (and the home EE), m.
         obstacle_margin: extra clearance (m) between a sphere's surface and a via point's reach radius.
         arm_clearance: clearance (m) between a sphere and the arm's capsules at the home posture.
+        scene: (a :class:`~envs.base.JacoBatchedEnv` option) the obstacle spheres, :class:`envs.scene_spec.SceneSpec`.
         **kwargs: :class:`~envs.base.JacoBatchedEnv` options (substeps, max_ticks, seed, …).
     """
 
@@ -119,6 +122,8 @@ class TrajFollowEnv(JacoBatchedEnv):
         axis = data.geom_xmat[capsules].reshape(-1, 3, 3)[:, :, 2] * model.geom_size[capsules, 1:2]
         self._arm_a, self._arm_b = data.geom_xpos[capsules] - axis, data.geom_xpos[capsules] + axis
         self._arm_radius = model.geom_size[capsules, 0]
+        # the spheres' box (base frame): the scene's volume, or the via-point box
+        self._sphere_box = self.scene.volume_or(np.stack([self.via_low, self.via_high]))
 
     def set_via_points(self, env_ids: Sequence[int] | np.ndarray, points: np.ndarray, current: int = 0) -> None:
         """Replace the via points of ``env_ids`` (``points [k, 4, 3]``, m, world; e.g. a hand-made scene), with
@@ -139,15 +144,24 @@ class TrajFollowEnv(JacoBatchedEnv):
         return traj.to_world(local, self.base_position, self.base_rotation)
 
     # ---- randomisation --------------------------------------------------------------------------
+    #: Via-point draws per episode before a scene is declared infeasible (its spheres never fit).
+    MAX_SCENE_DRAWS = 1000
+
     def _reset_task(self, env_ids: np.ndarray) -> None:
         via = np.zeros((len(env_ids), N_VIA, 3))
         for row, i in enumerate(env_ids):
             rng = self.rngs[i]
-            while True:
+            for _ in range(self.MAX_SCENE_DRAWS):
                 via[row] = self._sample_via_points(rng)
                 spheres = self._sample_spheres(rng, via[row]) if self.eval_obstacles else np.zeros((self.n_spheres, 3))
                 if spheres is not None:
                     break
+            else:
+                raise RuntimeError(
+                    f"TrajFollowEnv: no room for the scene's {self.n_spheres} spheres (radius {self.scene.radius} m, volume "
+                    f"{self._sphere_box[0].tolist()} … {self._sphere_box[1].tolist()}) in {self.MAX_SCENE_DRAWS} draws of via "
+                    "points; check scene.spheres, scene.radius and scene.volume"
+                )
             self.sphere_centers[i] = spheres
             self.sphere_mask[i] = 1.0 if self.eval_obstacles else 0.0
         self.set_via_points(env_ids, via)
@@ -163,16 +177,18 @@ class TrajFollowEnv(JacoBatchedEnv):
         return traj.sample_spheres(
             rng,
             via,
-            self.via_low,
-            self.via_high,
+            self._sphere_box[0],
+            self._sphere_box[1],
             self.base_position,
             self.base_rotation,
             (self._arm_a, self._arm_b, self._arm_radius),
             self.n_spheres,
             self.reach_threshold,
             self.obstacle_margin,
-            self.arm_clearance,
+            self.scene.clearance_or(self.arm_clearance),
             tries,
+            radii=self._sphere_radius,
+            sphere_clearance=self.scene.clearance_or(0.0),
         )
 
     # ---- reward and observation -----------------------------------------------------------------

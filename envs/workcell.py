@@ -4,10 +4,10 @@ Layout (world frame, metres; the floor is the plane ``z = 0``): the robot base a
 ``(0, 0, 0.80)``, unrotated, on a pedestal; the table top at :data:`TABLE_TOP_Z` = 0.75, 5 cm below
 the base, spanning :data:`TABLE_EXTENT` (its front edge 15 cm in front of the base axis).
 
-* Two obstacle slots (mocap bodies carrying a 5 cm sphere each) are parked at ``z = -10`` when
-  unused, so the N ``MjData`` of one ``MjModel`` place them independently.  Contact bits follow
-  ``envs/scene.py``: floor ``contype 2``, obstacles ``contype 4``, both ``conaffinity 1``: they touch
-  the robot and the task objects, never each other.
+* The obstacle slots (mocap bodies carrying a sphere each; :class:`envs.scene_spec.SceneSpec` sets their number
+  and radii, the paper's scene two of 5 cm) are parked at ``z = -10`` when unused, so the N ``MjData`` of one
+  ``MjModel`` place them independently.  Contact bits follow ``envs/scene.py``: floor ``contype 2``, obstacles
+  ``contype 4``, both ``conaffinity 1``: they touch the robot and the task objects, never each other.
 * :func:`task_scene_spec` assembles a task's pure-MuJoCo scene: the arm at :data:`BASE_POS` in
   ``envs/scene.py``'s scene, the task's bodies, the obstacle slots.  The batched envs assemble the same
   pieces through their hooks; a task's ``add_*_task`` starts with :func:`add_table`.
@@ -20,6 +20,7 @@ the base, spanning :data:`TABLE_EXTENT` (its front edge 15 cm in front of the ba
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from functools import lru_cache
 
@@ -27,6 +28,7 @@ import mujoco
 import numpy as np
 
 from envs import scene
+from envs.scene_spec import SceneSpec, resolve_scene
 from rmp_torch.robots import jaco2
 from rmp_torch.robots.serial_robot import SerialRobot
 
@@ -47,12 +49,12 @@ TABLE_EXTENT = (0.15, 0.95, -0.60, 0.60)
 TABLE_FRICTION = (0.6, 0.005, 0.0001)
 #: Obstacle sphere radius, m (paper: "two spherical obstacles with a radius of 5 cm"); ``envs/scene.py``'s.
 OBSTACLE_RADIUS = scene.OBSTACLE_RADIUS
-#: Number of obstacle slots in every scene.
+#: Number of obstacle slots of the paper's scene (:data:`envs.scene_spec.PAPER_SCENE`).
 N_OBSTACLE_SLOTS = 2
 #: Where unused obstacles are parked, m: far below the floor. Mocap geoms are static, and MuJoCo
 #: never tests two static geoms against each other, so a parked sphere makes no contact.
 OBSTACLE_PARK = np.array(scene.PARKED_POSITION)
-#: Mocap body and geom names of the obstacle slots (``envs/scene.py`` builds them).
+#: Mocap body and geom names of the paper scene's obstacle slots (``envs/scene.py`` builds them: ``obstacle_{k}``).
 OBSTACLE_BODIES = tuple(scene.obstacle_body_name(k) for k in range(N_OBSTACLE_SLOTS))
 OBSTACLE_GEOMS = tuple(scene.obstacle_geom_name(k) for k in range(N_OBSTACLE_SLOTS))
 #: The robot geoms allowed to touch a task's objects (the hand pushing / hooking).
@@ -84,13 +86,17 @@ def add_table(spec: mujoco.MjSpec) -> None:
     )
 
 
-def task_scene_spec(robot: SerialRobot | None, add_task: Callable[[mujoco.MjSpec], None]) -> mujoco.MjSpec:
+def task_scene_spec(
+    robot: SerialRobot | None, add_task: Callable[[mujoco.MjSpec], None], scene_spec: SceneSpec | None = None
+) -> mujoco.MjSpec:
     """The arm at :data:`BASE_POS` in ``envs/scene.py``'s scene (floor, lights, sensors, 2 ms), the task's
-    bodies from ``add_task``, and :data:`N_OBSTACLE_SLOTS` parked obstacle slots — the door and block
-    tasks' pure-MuJoCo scenes (the batched envs assemble the same pieces through their hooks)."""
+    bodies from ``add_task``, and the parked obstacle slots of ``scene_spec`` (default :data:`envs.scene_spec.PAPER_SCENE`:
+    :data:`N_OBSTACLE_SLOTS` spheres of :data:`OBSTACLE_RADIUS`) — the door and block tasks' pure-MuJoCo scenes (the
+    batched envs assemble the same pieces through their hooks)."""
+    scene_spec = resolve_scene(scene_spec)
     spec = scene.robot_scene_spec(robot or jaco2(), BASE_POS)
     add_task(spec)
-    scene.add_obstacle_slots(spec, N_OBSTACLE_SLOTS, OBSTACLE_RADIUS)
+    scene.add_obstacle_slots(spec, scene_spec.spheres, scene_spec.radii())
     return spec
 
 
@@ -139,13 +145,13 @@ def home_arm_distance(points: np.ndarray) -> np.ndarray:
 # ---- evaluation obstacles -------------------------------------------------------------------------
 
 
-def workcell_obstacle_ok(centres: np.ndarray) -> np.ndarray:
-    """``[M]`` bool: sphere centres ``[M, 3]`` (radius :data:`OBSTACLE_RADIUS`) whose spheres keep
-    :data:`OBSTACLE_CLEARANCE` above the table top and from the arm at home — the keep-out every task shares."""
+def workcell_obstacle_ok(centres: np.ndarray, radius: float = OBSTACLE_RADIUS, clearance: float = OBSTACLE_CLEARANCE) -> np.ndarray:
+    """``[M]`` bool: sphere centres ``[M, 3]`` (radius ``radius``, m) whose spheres keep ``clearance``
+    (default :data:`OBSTACLE_CLEARANCE`) above the table top and from the arm at home — the keep-out every task shares."""
     centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
-    r = OBSTACLE_RADIUS
-    ok = centres[:, 2] - r >= TABLE_TOP_Z + OBSTACLE_CLEARANCE
-    ok &= home_arm_distance(centres) >= r + OBSTACLE_CLEARANCE
+    r = radius
+    ok = centres[:, 2] - r >= TABLE_TOP_Z + clearance
+    ok &= home_arm_distance(centres) >= r + clearance
     return ok
 
 
@@ -153,23 +159,46 @@ def rejection_sample(
     rng: np.random.Generator,
     volume: np.ndarray,
     n: int,
-    keep: Callable[[np.ndarray], np.ndarray],
+    keep: Callable[..., np.ndarray],
     max_tries: int = 10_000,
+    radii: float | np.ndarray = OBSTACLE_RADIUS,
+    clearance: float = OBSTACLE_CLEARANCE,
 ) -> np.ndarray:
-    """``n`` sphere centres ``[n, 3]`` drawn uniformly in ``volume`` (``[[lo], [hi]]``) where ``keep(centres [M,3]) → [M] bool``
-    holds and every pair is ≥ ``2 r + clearance`` apart. Candidates are drawn in batches of 64.
+    """``n`` sphere centres ``[n, 3]`` drawn uniformly in ``volume`` (``[[lo], [hi]]``) where ``keep`` holds and every
+    pair ``j, k`` is ≥ ``r_j + r_k + clearance`` apart (``radii``: one radius or ``[n]``, slot order).
 
-    Raises ``RuntimeError`` if ``max_tries`` candidates gave no solution (a mis-specified volume).
+    ``keep(centres [M, 3], radius) → [M] bool`` tests the candidates for a slot of that radius (a ``keep`` taking
+    only the centres is called so, for a single radius).  Candidates are drawn in batches of 64 and fill the slots in
+    draw order.
+
+    Raises ``RuntimeError`` if ``max_tries`` candidates gave no solution (a mis-specified volume, radius or count).
     """
+    radii = np.broadcast_to(np.asarray(radii, dtype=np.float64), (n,))
+    one_radius = n == 0 or bool(np.all(radii == radii[0]))
+    try:
+        takes_radius = len(inspect.signature(keep).parameters) >= 2
+    except (TypeError, ValueError):
+        takes_radius = False
+    if not takes_radius and not one_radius:
+        raise TypeError("rejection_sample: per-slot radii need keep(centres, radius)")
     chosen: list[np.ndarray] = []
     tried = 0
     while len(chosen) < n:
         if tried >= max_tries:
-            raise RuntimeError(f"rejection_sample: no valid obstacle position in {max_tries} candidates; check the volume")
+            raise RuntimeError(
+                f"rejection_sample: no valid obstacle position in {max_tries} candidates; check the volume, the radii "
+                f"({np.unique(radii).tolist()} m) and the number of spheres ({n})"
+            )
         cand = rng.uniform(volume[0], volume[1], size=(64, 3))
         tried += len(cand)
-        for c in cand[keep(cand)]:
-            if all(np.linalg.norm(c - o) >= 2 * OBSTACLE_RADIUS + OBSTACLE_CLEARANCE for o in chosen):
+        masks: dict[float, np.ndarray] = {}
+        for j, c in enumerate(cand):
+            r = float(radii[len(chosen)])
+            if r not in masks:
+                masks[r] = keep(cand, r) if takes_radius else keep(cand)
+            if not masks[r][j]:
+                continue
+            if all(np.linalg.norm(c - o) >= radii[k] + r + clearance for k, o in enumerate(chosen)):
                 chosen.append(c)
                 if len(chosen) == n:
                     break
