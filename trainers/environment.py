@@ -32,6 +32,7 @@ from tensordict import TensorDictBase  # noqa: E402
 from torchrl.envs import ClipTransform, RewardSum, StepCounter, TransformedEnv, VecNormV2  # noqa: E402
 
 import envs  # noqa: E402
+from envs.scene_spec import SceneSpec  # noqa: E402
 from rmp_torch.transforms import controlled_env  # noqa: E402
 from trainers.config import INVERSE_DYNAMICS, controller_kind, pin_tree_options  # noqa: E402
 from trainers.structured import InverseDynamicsTransform  # noqa: E402
@@ -61,15 +62,20 @@ def make_env(
     *,
     eval_obstacles: bool = False,
     episode_steps: int | None = None,
+    scene: SceneSpec | None = None,
 ) -> TransformedEnv:
     """The agent-rate env of ``cfg`` (see the module docstring) with ``num_envs`` simulations seeded by ``seed``.
 
-    ``eval_obstacles`` selects the evaluation scenes (2 random spheres, radius 5 cm); ``episode_steps``
-    overrides ``cfg.env.episode_steps`` (agent steps per episode).
+    ``eval_obstacles`` selects the evaluation scenes (random spheres; the paper's: 2 of radius 5 cm); ``episode_steps``
+    overrides ``cfg.env.episode_steps`` (agent steps per episode); ``scene`` (:class:`envs.scene_spec.SceneSpec`) sets
+    the obstacle spheres (default: the task's ``env_kwargs``, else :data:`envs.scene_spec.PAPER_SCENE`).
     """
     ticks = int(cfg.env.ticks)
     steps = int(episode_steps if episode_steps is not None else cfg.env.episode_steps)
     env_class = getattr(envs, cfg.task.env_class)
+    env_kwargs = OmegaConf.to_container(cfg.task.env_kwargs, resolve=True)
+    if scene is not None:
+        env_kwargs["scene"] = scene
     base = env_class(
         num_envs,
         eval_obstacles=eval_obstacles,
@@ -77,7 +83,7 @@ def make_env(
         max_ticks=steps * ticks,
         ticks_per_agent_step=ticks,
         seed=int(seed),
-        **OmegaConf.to_container(cfg.task.env_kwargs, resolve=True),
+        **env_kwargs,
     )
     cfg = pin_tree_options(cfg)  # the task's tree options under the controller's (a no-op for a pinned run config)
     kind, kwargs = controller_kind(cfg), OmegaConf.to_container(cfg.controller.kwargs, resolve=True)

@@ -1,13 +1,17 @@
 """The paper's evaluation protocol (``rmp-vices evaluate``) and its Table I.
 
-For a checkpoint: ``episodes`` episodes (paper: 100) of its task in the evaluation scenes (2 random spheres of
-radius 5 cm, ``eval_obstacles=True``), with the deterministic policy (the TanhNormal's ``tanh(μ)``, or for
-``rmp_vices_metric_grad`` the Normal's mean, the structured actor's tree ``q̈``; ``ExplorationType.DETERMINISTIC``)
-and the checkpoint's frozen observation normalisation.  Episode ``k``'s scene comes from the numpy stream
+For a checkpoint: ``episodes`` episodes (paper: 100) of its task in the evaluation scenes (``eval_obstacles=True``;
+the spheres of ``scene``, :class:`envs.scene_spec.SceneSpec`, by default the paper's 2 random spheres of radius 5 cm),
+with the deterministic policy (the TanhNormal's ``tanh(μ)``, or for ``rmp_vices_metric_grad`` the Normal's mean,
+the structured actor's tree ``q̈``; ``ExplorationType.DETERMINISTIC``) and the checkpoint's frozen observation
+normalisation.  Episode ``k``'s scene comes from the numpy stream
 ``SeedSequence(seed).spawn(…)[k]`` — the env's own per-env seeding (``envs.base.JacoBatchedEnv.set_seed``) —
 so it depends only on ``(seed, k)``: every controller, checkpoint and ``num_envs`` meets the same scenes.
 Episodes run ``num_envs`` at a time; an episode ends at its first ``done`` (a collision or joint-limit event
 terminates it, as in the paper) and the env then waits (TorchRL partial steps) until the round's last episode ends.
+
+A run's result is cached (:func:`cached_evaluate_checkpoint`) under ``out_dir/cache`` when ``out_dir`` is given,
+else in the run's own ``evaluation/`` directory; the key holds the checkpoint's bytes, the protocol and the scene.
 
 Outputs (``out_dir``): ``table_i.md`` / ``table_i.csv`` (per controller × task: average reward ± std over the
 episodes, collisions and joint-limit events per 100 episodes), ``episodes.csv`` (one row per episode),
@@ -18,6 +22,7 @@ with ``gif=true``, ``rollout_{task}_{controller}.gif``.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 from collections import defaultdict
@@ -31,6 +36,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from envs.scene_spec import PAPER_SCENE, SceneSpec, SceneSpecError, resolve_scene
 from trainers.checkpoint import LAST, checkpoint_location, file_digest, load_checkpoint
 from trainers.config import (
     LEGACY_TREE_OPTIONS,
@@ -72,9 +78,10 @@ class EvalResult:
         rewards: ``[E]`` episode returns; ``lengths``: ``[E]`` agent steps.
         collisions, joint_limits: ``[E]`` safety-event onsets per episode.
         forces: ``[K]`` contact forces (N) of the ``K`` colliding agent steps, all episodes.
-        sphere_centers: ``[E, 2, 3]`` the scenes' sphere centres (m, world).
+        sphere_centers: ``[E, S, 3]`` the scenes' sphere centres at the episodes' start (m, world).
         tree_options: the run's resolved RMP-tree options as JSON (``"null"``: no tree, VICES);
             ``variant``: how they differ from today's defaults (:func:`trainers.config.tree_variant`; ``""``: not).
+        scene: the obstacle scene evaluated, :meth:`envs.scene_spec.SceneSpec.key` (sorted JSON).
     """
 
     task: str
@@ -90,6 +97,7 @@ class EvalResult:
     sphere_centers: np.ndarray
     tree_options: str = "null"
     variant: str = ""
+    scene: str = PAPER_SCENE.key()
 
 
 def validate_eval_config(cfg: DictConfig) -> None:
@@ -111,6 +119,24 @@ def validate_eval_config(cfg: DictConfig) -> None:
         raise ConfigError("'checkpoint' is required (a .pt file or a run directory), or pass --all with 'results_dir'")
     elif not Path(cfg.checkpoint).exists():
         raise ConfigError(f"'checkpoint' {cfg.checkpoint!r} does not exist")
+    eval_scene(cfg)
+
+
+def eval_scene(cfg: DictConfig) -> SceneSpec:
+    """The ``scene`` group of an evaluation config as a :class:`envs.scene_spec.SceneSpec` (no group: the paper's scene).
+
+    Raises:
+        ConfigError: naming the field, ``scene.<field>``.
+    """
+    group = cfg.get("scene", None)
+    if group is None:
+        return PAPER_SCENE
+    if not isinstance(group, DictConfig):
+        raise ConfigError(f"'scene' must be a mapping of scene fields (envs.scene_spec.SceneSpec), got {group!r}")
+    try:
+        return SceneSpec.from_dict(OmegaConf.to_container(group, resolve=True))
+    except SceneSpecError as err:
+        raise ConfigError(f"'scene.{err.field}' {err.problem}") from err
 
 
 def load_policy(state: dict) -> tuple[DictConfig, torch.nn.Module]:
@@ -123,8 +149,8 @@ def load_policy(state: dict) -> tuple[DictConfig, torch.nn.Module]:
     return cfg, actor.eval()
 
 
-def _eval_env(cfg: DictConfig, state: dict, num_envs: int, episode_steps: int):
-    env = make_env(cfg, num_envs=num_envs, seed=0, eval_obstacles=True, episode_steps=episode_steps)
+def _eval_env(cfg: DictConfig, state: dict, num_envs: int, episode_steps: int, scene: SceneSpec = PAPER_SCENE):
+    env = make_env(cfg, num_envs=num_envs, seed=0, eval_obstacles=True, episode_steps=episode_steps, scene=scene)
     norm = obs_norm(env)
     if state["obs_norm"] is not None:
         norm.load_state_dict(state["obs_norm"])
@@ -146,20 +172,25 @@ def evaluate_checkpoint(
     num_envs: int = 20,
     seed: int = 12345,
     tree_options: Mapping[str, Any] | None = None,
+    scene: SceneSpec | Mapping[str, Any] | None = None,
 ) -> EvalResult:
     """Run the protocol (module docstring) on one checkpoint file or run directory.
+
+    ``scene``: the obstacle spheres of the evaluation scenes (:class:`envs.scene_spec.SceneSpec` or a mapping of its
+    fields; default :data:`envs.scene_spec.PAPER_SCENE`, the paper's protocol).
 
     ``tree_options``: deploy the trained policy under another RMP tree (a run with a tree, not VICES): these
     ``build_rmp_vices_tree`` options replace, per top-level key, the ones the run was trained with.  The
     result's ``tree_options`` / ``variant`` then name the tree deployed.
     """
+    scene = resolve_scene(scene)
     state = load_checkpoint(path)
     if tree_options is not None:
         state = with_deployed_tree(state, tree_options)
     cfg, actor = load_policy(state)
     steps = int(episode_steps or cfg.env.episode_steps)
     n = min(num_envs, episodes)
-    env = _eval_env(cfg, state, n, steps)
+    env = _eval_env(cfg, state, n, steps, scene)
     out: dict[str, list] = defaultdict(list)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for first in range(0, episodes, n):
@@ -194,6 +225,7 @@ def evaluate_checkpoint(
         joint_limits=take["joint_limits"].astype(np.int64),
         forces=np.concatenate(out["forces"]).astype(np.float64) if out["forces"] else np.zeros(0),
         sphere_centers=take["sphere_centers"],
+        scene=scene.key(),
         **_tree_fields(cfg),
     )
 
@@ -225,10 +257,24 @@ def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     return {"tree_options": json.dumps(canonical, sort_keys=True), "variant": tree_variant(options)}
 
 
-def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps: int | None, num_envs: int, seed: int) -> EvalResult:
-    """:func:`evaluate_checkpoint`, reusing ``{run}/evaluation/result_*.npz`` written by an earlier call with the
-    same settings on the same checkpoint bytes (its SHA-256 is in the file name and compared) by the same evaluator
-    (:data:`EVALUATOR_VERSION`), so ``--all`` does not re-run finished runs.
+def cached_evaluate_checkpoint(
+    path: str | Path,
+    *,
+    episodes: int,
+    episode_steps: int | None,
+    num_envs: int,
+    seed: int,
+    scene: SceneSpec | Mapping[str, Any] | None = None,
+    cache_dir: str | Path | None = None,
+) -> EvalResult:
+    """:func:`evaluate_checkpoint`, reusing ``result_*.npz`` written by an earlier call with the same settings on the
+    same checkpoint bytes (its SHA-256 is in the file name and compared) by the same evaluator
+    (:data:`EVALUATOR_VERSION`) in the same scene, so ``--all`` does not re-run finished runs.
+
+    The cache lives in ``cache_dir`` when given (nothing is written to the run's directory then), else in the run's
+    ``evaluation/`` directory.  The scene (:meth:`envs.scene_spec.SceneSpec.key`, stored in the file and compared) is
+    part of the key: a scene other than :data:`envs.scene_spec.PAPER_SCENE` adds its digest to the file name, and a
+    cache without a stored scene (written before scenes were configurable) holds the paper's.
 
     ``num_envs`` is part of the key: episode ``k``'s scene depends on ``(seed, k)`` alone, but the outcomes
     match across ``num_envs`` only up to floating point (batched kernels, compiled per batch size, round
@@ -239,20 +285,25 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
     before they were stored holds a run evaluated with :data:`trainers.config.LEGACY_TREE_OPTIONS` (or no tree).
     """
     path = Path(path)
+    scene = resolve_scene(scene)
     file, run = checkpoint_location(path)
     tree = _tree_fields(OmegaConf.create(load_checkpoint(file)["cfg"]))  # run_tree_options upgrades old configs
     digest = file_digest(file)
     protocol = f"s{seed}_e{episodes}_t{episode_steps or 'cfg'}_n{num_envs}"
-    cache = run / "evaluation" / f"result_{file.stem}_{digest[:12]}_{protocol}.npz"
+    if scene.key() != PAPER_SCENE.key():
+        protocol += f"_scene{hashlib.sha256(scene.key().encode()).hexdigest()[:12]}"
+    where = run / "evaluation" if cache_dir is None else Path(cache_dir)
+    cache = where / f"result_{file.stem}_{digest[:12]}_{protocol}.npz"
     legacy = run / "evaluation" / f"result_{file.stem}_{protocol}.npz"
-    cached = _read_cache(cache, tree, digest=digest)
-    if cached is None and file == run / "checkpoints" / LAST and legacy.exists() and legacy.stat().st_mtime >= file.stat().st_mtime:
+    cached = _read_cache(cache, tree, digest=digest, scene=scene.key())
+    own_last = cache_dir is None and file == run / "checkpoints" / LAST and scene.key() == PAPER_SCENE.key()
+    if cached is None and own_last and legacy.exists() and legacy.stat().st_mtime >= file.stat().st_mtime:
         # a cache written before caches were keyed on content: trusted only for a run's own last.pt (one per run
         # directory, so never another checkpoint's) that has not changed since
-        cached = _read_cache(legacy, tree, digest=None)
+        cached = _read_cache(legacy, tree, digest=None, scene=scene.key())
     if cached is not None:
-        return EvalResult(checkpoint=str(path), **cached, **tree)
-    result = evaluate_checkpoint(path, episodes=episodes, episode_steps=episode_steps, num_envs=num_envs, seed=seed)
+        return EvalResult(checkpoint=str(path), **cached, **tree, scene=scene.key())
+    result = evaluate_checkpoint(path, episodes=episodes, episode_steps=episode_steps, num_envs=num_envs, seed=seed, scene=scene)
     cache.parent.mkdir(parents=True, exist_ok=True)
     np.savez(
         cache,
@@ -267,6 +318,7 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
         forces=result.forces,
         sphere_centers=result.sphere_centers,
         tree_options=np.array(result.tree_options),
+        scene=np.array(result.scene),
         checkpoint_sha256=np.array(digest),
         evaluator_version=np.array(EVALUATOR_VERSION),
     )
@@ -278,12 +330,15 @@ def cached_evaluate_checkpoint(path: str | Path, *, episodes: int, episode_steps
 EVALUATOR_VERSION = 2
 
 
-def _read_cache(cache: Path, tree: dict[str, str], digest: str | None) -> dict[str, Any] | None:
+def _read_cache(cache: Path, tree: dict[str, str], digest: str | None, scene: str = PAPER_SCENE.key()) -> dict[str, Any] | None:
     """The cached result's fields if ``cache`` exists and was written for this checkpoint's bytes (``digest``; None:
-    a legacy cache without one), tree and evaluator; else None."""
+    a legacy cache without one), tree, evaluator and ``scene`` (a :meth:`envs.scene_spec.SceneSpec.key`); else None."""
     if not cache.exists():
         return None
     data = np.load(cache, allow_pickle=False)
+    stored_scene = str(data["scene"].item()) if "scene" in data else PAPER_SCENE.key()  # before scenes: the paper's
+    if stored_scene != scene:
+        return None
     if digest is not None:
         if "checkpoint_sha256" not in data or str(data["checkpoint_sha256"].item()) != digest:
             return None
@@ -355,8 +410,8 @@ _NAMES = {
 }
 
 
-def write_table(rows: list[dict[str, object]], out_dir: Path) -> tuple[Path, Path]:
-    """``table_i.md`` and ``table_i.csv`` in ``out_dir``."""
+def write_table(rows: list[dict[str, object]], out_dir: Path, scene: SceneSpec | None = None) -> tuple[Path, Path]:
+    """``table_i.md`` and ``table_i.csv`` in ``out_dir`` (the markdown names ``scene`` if it is not the paper's)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, md_path = out_dir / "table_i.csv", out_dir / "table_i.md"
     with csv_path.open("w", newline="") as f:
@@ -375,8 +430,25 @@ def write_table(rows: list[dict[str, object]], out_dir: Path) -> tuple[Path, Pat
         )
     lines.append("")
     lines.append("Collisions and joint-limit events per 100 episodes (each ends its episode); reward: mean ± std over episodes.")
+    if scene is not None and scene.key() != PAPER_SCENE.key():
+        lines.append(f"Scene: {describe_scene(scene)}.")
     md_path.write_text("\n".join(lines) + "\n")
     return md_path, csv_path
+
+
+def describe_scene(scene: SceneSpec) -> str:
+    """``"3 spheres of radius 0.07 m, sinusoidal (amplitude 0.05 m, 0.5 Hz)"``."""
+    radius = f"radii {scene.radius[0]:g}–{scene.radius[1]:g} m" if isinstance(scene.radius, tuple) else f"radius {scene.radius:g} m"
+    text = f"{scene.spheres} sphere{'s' if scene.spheres != 1 else ''} of {radius}, {scene.motion}"
+    if scene.motion == "constant":
+        text += f" ({scene.speed:g} m/s)"
+    elif scene.motion == "sinusoidal":
+        text += f" (amplitude {scene.amplitude:g} m, {scene.frequency:g} Hz)"
+    if scene.volume is not None:
+        text += f", volume {list(scene.volume[0])} … {list(scene.volume[1])} m"
+    if scene.clearance is not None:
+        text += f", clearance {scene.clearance:g} m"
+    return text
 
 
 def _name(label: str) -> str:
@@ -412,7 +484,7 @@ def write_episodes(results: list[EvalResult], path: Path) -> Path:
 
 
 # ---- rollout gif -------------------------------------------------------------------------------------
-def write_rollout_gif(path: str | Path, out: Path, *, steps: int, seed: int) -> Path | str:
+def write_rollout_gif(path: str | Path, out: Path, *, steps: int, seed: int, scene: SceneSpec = PAPER_SCENE) -> Path | str:
     """A gif of episode 0 of the evaluation scenes under the deterministic policy (one frame per agent step).
 
     Returns the file, or the reason it was skipped (no OpenGL, no image writer).
@@ -424,7 +496,7 @@ def write_rollout_gif(path: str | Path, out: Path, *, steps: int, seed: int) -> 
         return f"skipped: {reason}"
     state = load_checkpoint(path)
     cfg, actor = load_policy(state)
-    env = _eval_env(cfg, state, 1, int(cfg.env.episode_steps))
+    env = _eval_env(cfg, state, 1, int(cfg.env.episode_steps), scene)
     _seed_episodes(env, seed, 0)
     frames = []
     try:
@@ -457,6 +529,8 @@ def find_checkpoints(results_dir: str | Path) -> list[Path]:
 def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
     """``rmp-vices evaluate``: evaluate one checkpoint or (``all``) every run under ``results_dir``; write the outputs."""
     validate_eval_config(cfg)
+    scene = eval_scene(cfg)
+    cache_dir = None if not cfg.out_dir else Path(cfg.out_dir) / "cache"  # with out_dir, nothing is written elsewhere
     if cfg.all:
         checkpoints = find_checkpoints(cfg.results_dir)
         if not checkpoints:
@@ -469,11 +543,17 @@ def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
     out_dir.mkdir(parents=True, exist_ok=True)
     results = [
         cached_evaluate_checkpoint(
-            path, episodes=int(cfg.episodes), episode_steps=cfg.episode_steps, num_envs=int(cfg.num_envs), seed=int(cfg.seed)
+            path,
+            episodes=int(cfg.episodes),
+            episode_steps=cfg.episode_steps,
+            num_envs=int(cfg.num_envs),
+            seed=int(cfg.seed),
+            scene=scene,
+            cache_dir=cache_dir,
         )
         for path in checkpoints
     ]
-    md, csv_path = write_table(table_rows(results), out_dir)
+    md, csv_path = write_table(table_rows(results), out_dir, scene=scene)
     outputs: dict[str, Path | str] = {
         "table_md": md,
         "table_csv": csv_path,
@@ -490,7 +570,11 @@ def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
                 done.add((r.task, r.controller))
                 key = f"gif_{r.task}_{r.controller}"
                 outputs[key] = write_rollout_gif(
-                    r.checkpoint, out_dir / f"rollout_{r.task}_{r.controller}.gif", steps=int(cfg.gif_steps), seed=int(cfg.seed)
+                    r.checkpoint,
+                    out_dir / f"rollout_{r.task}_{r.controller}.gif",
+                    steps=int(cfg.gif_steps),
+                    seed=int(cfg.seed),
+                    scene=scene,
                 )
     return outputs
 
