@@ -179,3 +179,70 @@ def test_runs_of_different_budgets_are_not_pooled(tmp_path):
     assert budget_keys(results) == ["vices@164k", "vices@655k", "rmp_vices"]
     md, _ = write_table(rows, tmp_path)
     assert "| VICES | door-open | 655k | 3 ± 0 |" in md.read_text()
+
+
+# ---- scenes and where evaluation writes ---------------------------------------------------------------
+def _snapshot(directory):
+    return {p: p.stat().st_mtime_ns for p in sorted(directory.rglob("*"))}
+
+
+def test_scene_evaluation_is_cached_apart_from_the_paper_scene(results_dir, tmp_path, monkeypatch):
+    from envs.scene_spec import PAPER_SCENE, SceneSpec
+
+    run = results_dir / "traj" / "rmp_vices" / "seed0"
+    before = _snapshot(run)
+    cache = tmp_path / "cache"
+    spec = SceneSpec(spheres=3, radius=0.07, motion="sinusoidal")
+    protocol = dict(episodes=3, episode_steps=4, num_envs=3, seed=3, cache_dir=cache)
+    moving = cached_evaluate_checkpoint(run, scene=spec, **protocol)
+    paper = cached_evaluate_checkpoint(run, **protocol)
+    assert _snapshot(run) == before  # a cache_dir: nothing written in the run's directory
+    assert moving.sphere_centers.shape == (3, 3, 3) and paper.sphere_centers.shape == (3, 2, 3)
+    assert moving.scene == spec.key() and paper.scene == PAPER_SCENE.key()
+    for centres in moving.sphere_centers:  # 7 cm spheres, placed apart by their radii (the traj task lets them touch)
+        assert min(np.linalg.norm(centres[j] - centres[k]) for j in range(3) for k in range(j)) >= 0.14 - 1e-6
+    files = sorted(p.name for p in cache.glob("result_*.npz"))
+    assert len(files) == 2 and sum("_scene" in name for name in files) == 1
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("evaluated afresh")
+
+    monkeypatch.setattr(evaluate_module, "evaluate_checkpoint", refuse)
+    again = cached_evaluate_checkpoint(run, scene=spec, **protocol)  # the same scene: its own cache
+    np.testing.assert_array_equal(again.sphere_centers, moving.sphere_centers)
+    np.testing.assert_array_equal(again.rewards, moving.rewards)
+    with pytest.raises(AssertionError, match="afresh"):  # another scene never reads either cache
+        cached_evaluate_checkpoint(run, scene=SceneSpec(spheres=3, radius=0.06, motion="sinusoidal"), **protocol)
+    # a file holding the paper scene's result under the scene's name is refused: the stored scene is compared
+    scene_file = next(cache.glob("result_*_scene*.npz"))
+    paper_file = next(p for p in cache.glob("result_*.npz") if "_scene" not in p.name)
+    scene_file.write_bytes(paper_file.read_bytes())
+    with pytest.raises(AssertionError, match="afresh"):
+        cached_evaluate_checkpoint(run, scene=spec, **protocol)
+
+
+def test_evaluate_cli_with_out_dir_writes_only_there(results_dir, tmp_path):
+    run = results_dir / "traj" / "vices" / "seed0"
+    before = _snapshot(run)
+    out_dir = tmp_path / "ev"
+    stdout = io.StringIO()
+    scene = ["scene.spheres=3", "scene.radius=0.07", "scene.motion=sinusoidal"]
+    with redirect_stdout(stdout):
+        assert main(["evaluate", f"checkpoint={run}", *EVAL, f"out_dir={out_dir}", *scene]) == 0
+        assert main(["evaluate", f"checkpoint={run}", *EVAL, f"out_dir={out_dir}"]) == 0  # the paper's scene too
+    assert _snapshot(run) == before
+    assert len(list((out_dir / "cache").glob("result_*.npz"))) == 2
+    assert (out_dir / "table_i.md").is_file() and (out_dir / "episodes.csv").is_file()
+    assert "Scene: 3 spheres of radius 0.07 m, sinusoidal (amplitude 0.05 m, 0.5 Hz)." in stdout.getvalue()
+
+
+@pytest.mark.parametrize(
+    "override, field",
+    [("scene.radius=-1", "scene.radius"), ("scene.motion=wobble", "scene.motion"), ("scene.volume=[[0,0,0],[1,1]]", "scene.volume")],
+)
+def test_bad_scene_configs_name_the_field(results_dir, override, field, capsys):
+    run = results_dir / "traj" / "vices" / "seed0"
+    with pytest.raises(ConfigError, match=field):
+        validate_eval_config(compose_config("evaluate", [f"checkpoint={run}", override]))
+    assert main(["evaluate", f"checkpoint={run}", override]) == 2
+    assert field in capsys.readouterr().err
