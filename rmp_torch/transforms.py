@@ -387,6 +387,8 @@ class AgentRateTransform(Transform):
     #: flags OR-ed and force entries max-ed over an agent step's ticks
     ANY_KEYS = (("safety", "collision"), ("safety", "joint_limit"), ("safety", "diverged"))
     MAX_KEYS = (("safety", "collision_force"),)
+    #: entries that describe the contact of ``collision_force``: kept from the tick where that force peaked
+    PEAK_KEYS = (("safety", "collision_geoms"), ("safety", "collision_kind"))
 
     def __init__(self, ticks: int = 25) -> None:
         if int(ticks) < 1:
@@ -422,6 +424,8 @@ class AgentRateTransform(Transform):
         dones = {key: result.get(key).clone() for key in done_keys}
         anys = {key: result.get(key).clone() for key in self.ANY_KEYS if key in result.keys(True, True)}
         maxes = {key: result.get(key).clone() for key in self.MAX_KEYS if key in result.keys(True, True)}
+        force_key = self.MAX_KEYS[0]
+        peaks = {key: result.get(key).clone() for key in self.PEAK_KEYS if key in result.keys(True, True) and force_key in maxes}
         clipped = result.get(CLIPPED_KEY, None)
         clipped_sum = None if clipped is None else clipped.clone()
         ticks_run = torch.ones(result.batch_size, dtype=torch.long, device=done.device)
@@ -450,13 +454,17 @@ class AgentRateTransform(Transform):
                 dones[key] = dones[key] | (mask & new.get(key))
             for key in anys:
                 anys[key] = anys[key] | (mask & new.get(key))
+            if peaks:  # before the force's running max moves: the tick whose contact pushed hardest names the pair
+                harder = mask & (new.get(force_key) > maxes[force_key])
+                for key in peaks:
+                    peaks[key] = torch.where(harder, new.get(key), peaks[key])
             for key in maxes:
                 maxes[key] = torch.where(mask, torch.maximum(maxes[key], new.get(key)), maxes[key])
             if clipped_sum is not None:
                 clipped_sum = clipped_sum + torch.where(mask, new.get(CLIPPED_KEY), torch.zeros_like(clipped_sum))
             done = done | (active & new.get("done").reshape(active.shape))
             result = new
-        for group in (rewards, dones, anys, maxes):
+        for group in (rewards, dones, anys, maxes, peaks):
             for key, value in group.items():
                 result.set(key, value)
         if clipped_sum is not None:

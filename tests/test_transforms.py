@@ -377,3 +377,33 @@ def test_converges_to_a_static_goal_pose(kind: str) -> None:
     assert float(pos_err.max()) < 0.01, pos_err
     assert float(ori_err.max()) < 0.05, ori_err
     assert td["safety", "collision_count"].sum() == 0
+
+
+class ScriptedContacts(TrajFollowEnv):
+    """Each tick's output carries a scripted contact force and geom pair (the physics is the real env's; only these
+    safety entries are overwritten, to give the agent-rate loop a known sequence)."""
+
+    forces = (3.0, 9.0, 5.0, 0.0)
+
+    def _step(self, tensordict):
+        out = super()._step(tensordict)
+        tick = self.tick_count
+        self.tick_count += 1
+        out.set(("safety", "collision_force"), torch.full_like(out["safety", "collision_force"], self.forces[tick]))
+        out.set(("safety", "collision_geoms"), torch.full_like(out["safety", "collision_geoms"], 10 + tick))
+        out.set(("safety", "collision_kind"), torch.full_like(out["safety", "collision_kind"], tick % 4))
+        return out
+
+
+def test_an_agent_step_reports_the_pair_of_its_hardest_contact() -> None:
+    """Over an agent step the force is max-ed and the pair and kind come from the tick where it peaked (tick 1 of
+    3, 9, 5, 0 N), not from the last tick."""
+    base = ScriptedContacts(num_envs=2, seed=0)
+    base.tick_count = 0
+    env = TransformedEnv(base, Compose(VICESTransform(base.robot), AgentRateTransform(4)))
+    td = env.reset()
+    out = env.step(td.set("action", torch.zeros(2, 12)))["next"]
+    assert base.tick_count == 4
+    torch.testing.assert_close(out["safety", "collision_force"], torch.full((2, 1), 9.0))
+    assert out["safety", "collision_geoms"].tolist() == [[11, 11], [11, 11]]
+    assert out["safety", "collision_kind"].tolist() == [[1], [1]]
