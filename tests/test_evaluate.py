@@ -139,13 +139,20 @@ def test_collisions_by_kind_in_a_real_evaluation(results_dir, tmp_path, monkeypa
         np.testing.assert_array_equal(result.first_collision, fresh.first_collision)
         np.testing.assert_array_equal(result.first_collision_kind, fresh.first_collision_kind)
         np.testing.assert_array_equal(result.collision_kinds, fresh.collision_kinds)
-    # a cache without the collision records (an older evaluator's) is evaluated afresh, not reused
+    # a cache without the collision records (written before them) serves the outcomes with the records marked
+    # unrecorded (never as "no collision"), and is evaluated afresh when the records are needed
     cache = max(results_dir.rglob("*.npz"), key=lambda p: p.stat().st_mtime_ns)  # the one written above
     with np.load(cache) as data:
         older = {k: data[k] for k in data.files if k not in ("first_collision", "first_collision_kind", "collision_kinds")}
     np.savez(cache, **older)
+    served = cached_evaluate_checkpoint(run, **settings)
+    np.testing.assert_array_equal(served.collisions, fresh.collisions)
+    assert served.first_collision_kind.tolist() == [evaluate_module.UNRECORDED] * 3
+    assert (served.collision_kinds == -1).all()
+    with pytest.raises(ValueError, match="collision records"):
+        table_rows([served], split_collisions=True)
     with pytest.raises(pytest.fail.Exception, match="cache"):
-        cached_evaluate_checkpoint(run, **settings)
+        cached_evaluate_checkpoint(run, **settings, need_records=True)
     split = table_rows([again], split_collisions=True)[0]
     assert split["collisions_per_100"] == split["collisions_obstacle_per_100"] == 100.0
     assert all(split[column] == 0.0 for column in KIND_COLUMNS[1:])

@@ -298,6 +298,7 @@ def cached_evaluate_checkpoint(
     seed: int,
     scene: SceneSpec | Mapping[str, Any] | None = None,
     cache_dir: str | Path | None = None,
+    need_records: bool = False,
 ) -> EvalResult:
     """:func:`evaluate_checkpoint`, reusing ``result_*.npz`` written by an earlier call with the same settings on the
     same checkpoint bytes (its SHA-256 is in the file name and compared) by the same evaluator
@@ -306,7 +307,8 @@ def cached_evaluate_checkpoint(
     The cache lives in ``cache_dir`` when given (nothing is written to the run's directory then), else in the run's
     ``evaluation/`` directory.  The scene (:meth:`envs.scene_spec.SceneSpec.key`, stored in the file and compared) is
     part of the key: a scene other than :data:`envs.scene_spec.PAPER_SCENE` adds its digest to the file name, and a
-    cache without a stored scene (written before scenes were configurable) holds the paper's.
+    cache without a stored scene (written before scenes were configurable) holds the paper's.  ``need_records``: the
+    result must carry the collision records (a cache written before them is then not reused).
 
     ``num_envs`` is part of the key: episode ``k``'s scene depends on ``(seed, k)`` alone, but the outcomes
     match across ``num_envs`` only up to floating point (batched kernels, compiled per batch size, round
@@ -327,12 +329,12 @@ def cached_evaluate_checkpoint(
     where = run / "evaluation" if cache_dir is None else Path(cache_dir)
     cache = where / f"result_{file.stem}_{digest[:12]}_{protocol}.npz"
     legacy = run / "evaluation" / f"result_{file.stem}_{protocol}.npz"
-    cached = _read_cache(cache, tree, digest=digest, scene=scene.key())
+    cached = _read_cache(cache, tree, digest=digest, scene=scene.key(), need_records=need_records)
     own_last = cache_dir is None and file == run / "checkpoints" / LAST and scene.key() == PAPER_SCENE.key()
     if cached is None and own_last and legacy.exists() and legacy.stat().st_mtime >= file.stat().st_mtime:
         # a cache written before caches were keyed on content: trusted only for a run's own last.pt (one per run
         # directory, so never another checkpoint's) that has not changed since
-        cached = _read_cache(legacy, tree, digest=None, scene=scene.key())
+        cached = _read_cache(legacy, tree, digest=None, scene=scene.key(), need_records=need_records)
     if cached is not None:
         return EvalResult(checkpoint=str(path), **cached, **tree, scene=scene.key())
     result = evaluate_checkpoint(path, episodes=episodes, episode_steps=episode_steps, num_envs=num_envs, seed=seed, scene=scene)
@@ -361,14 +363,19 @@ def cached_evaluate_checkpoint(
 
 
 #: Bumped whenever the protocol's outcome for a given checkpoint changes (scenes, episode end, metrics): caches
-#: written by another version are not reused.  3: the results carry each episode's first collision and its
-#: collisions by kind.
-EVALUATOR_VERSION = 3
+#: written by another version are not reused.  The collision records (each episode's first collision and its
+#: collisions by kind) were added without a bump: they change no outcome, so a cache written before them still serves
+#: everything else, and only a call that needs the records (``need_records``: a split table) evaluates afresh.
+EVALUATOR_VERSION = 2
 
 
-def _read_cache(cache: Path, tree: dict[str, str], digest: str | None, scene: str = PAPER_SCENE.key()) -> dict[str, Any] | None:
+def _read_cache(
+    cache: Path, tree: dict[str, str], digest: str | None, scene: str = PAPER_SCENE.key(), need_records: bool = False
+) -> dict[str, Any] | None:
     """The cached result's fields if ``cache`` exists and was written for this checkpoint's bytes (``digest``; None:
-    a legacy cache without one), tree, evaluator and ``scene`` (a :meth:`envs.scene_spec.SceneSpec.key`); else None."""
+    a legacy cache without one), tree, evaluator and ``scene`` (a :meth:`envs.scene_spec.SceneSpec.key`); else None.
+    A cache written before the collision records serves with them marked unrecorded (:func:`_unrecorded`), or not at
+    all with ``need_records``."""
     if not cache.exists():
         return None
     data = np.load(cache, allow_pickle=False)
@@ -386,15 +393,32 @@ def _read_cache(cache: Path, tree: dict[str, str], digest: str | None, scene: st
         same_tree = tree["tree_options"] in _TREES_BEFORE_THE_KEY
     if not same_tree:
         return None
-    if not all(k in data for k in _COLLISION_RECORDS):  # written before the results carried them
+    recorded = all(k in data for k in _COLLISION_RECORDS)
+    if not recorded and need_records:
         return None
-    arrays = {k: data[k] for k in ("rewards", "lengths", "collisions", "joint_limits", "forces", "sphere_centers", *_COLLISION_RECORDS)}
+    arrays = {k: data[k] for k in ("rewards", "lengths", "collisions", "joint_limits", "forces", "sphere_centers")}
+    arrays.update({k: data[k] for k in _COLLISION_RECORDS} if recorded else _unrecorded(arrays["collisions"]))
     meta = {"task": str(data["task"].item()), "controller": str(data["controller"].item())}
     return {**meta, "seed": int(data["seed"].item()), "frames": int(data["frames"].item()), **arrays}
 
 
-#: The collision records of :class:`EvalResult` a cache must hold to be reused.
+#: The collision records of :class:`EvalResult`.
 _COLLISION_RECORDS = ("first_collision", "first_collision_kind", "collision_kinds")
+#: ``first_collision_kind`` of an episode with collisions whose records a cache does not hold.
+UNRECORDED = "unrecorded"
+
+
+def _unrecorded(collisions: np.ndarray) -> dict[str, np.ndarray]:
+    """The collision records of a cache that predates them: no geom names, kind :data:`UNRECORDED` where an episode
+    had a collision (``""`` where it had none), counts by kind −1 (unknown, never 0)."""
+    n = len(collisions)
+    kinds = np.where(np.asarray(collisions) > 0, UNRECORDED, "")
+    return {
+        "first_collision": np.full((n, 2), "", dtype=str),
+        "first_collision_kind": kinds,
+        "collision_kinds": np.full((n, len(COLLISION_KINDS)), -1),
+    }
+
 
 #: The trees a cache written before the tree options were stored can hold, in the stored (canonical, JSON) form:
 #: no tree (VICES) or LEGACY_TREE_OPTIONS (every RMP-VICES run of that time; :func:`trainers.config.canonical_tree_options`
@@ -435,6 +459,11 @@ def table_rows(results: list[EvalResult], split_collisions: bool = False) -> lis
             }
         )
         if split_collisions:
+            if any((r.collision_kinds < 0).any() for r in rs):
+                raise ValueError(
+                    "table_rows(split_collisions=True): a result has no collision records (an evaluation "
+                    "cached before them); evaluate it with need_records=True"
+                )
             by_kind = sum(r.collision_kinds.sum(axis=0) for r in rs)
             rows[-1].update({column: 100.0 * float(count) / n for column, count in zip(KIND_COLUMNS, by_kind)})
     return rows
@@ -610,6 +639,7 @@ def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
             seed=int(cfg.seed),
             scene=scene,
             cache_dir=cache_dir,
+            need_records=bool(cfg.get("split_collisions", False)),
         )
         for path in checkpoints
     ]
