@@ -11,7 +11,7 @@ import numpy as np
 import pytorch_kinematics as pk
 import torch
 
-from rmp_torch.robots.control_points import ControlPoints, control_points_from_capsules
+from rmp_torch.robots.control_points import ControlPoints, control_points_from_geoms
 from rmp_torch.robots.pk_compat import build_chain_from_mjcf
 
 
@@ -81,14 +81,11 @@ class SerialRobot:
 
     @cached_property
     def torque_limits(self) -> np.ndarray:
-        """``[n]`` symmetric actuator torque limits, N·m, from the motors' ``ctrlrange`` (gear 1)."""
-        model = self.model
-        limits = np.full(self.dof, np.inf)
-        for a in range(model.nu):
-            joint = int(model.actuator_trnid[a, 0])
-            gear = float(model.actuator_gear[a, 0])
-            limits[joint] = float(np.max(np.abs(model.actuator_ctrlrange[a]))) * abs(gear)
-        return limits
+        """``[n]`` symmetric joint torque limits, N·m (:func:`rmp_torch.robots.torque_limits.joint_torque_limits`:
+        a motor's ``ctrlrange × gear``, else its ``forcerange``, else the joint's ``actuatorfrcrange``)."""
+        from rmp_torch.robots.torque_limits import joint_torque_limits
+
+        return joint_torque_limits(self.model, self.dof)
 
     @cached_property
     def ee_link_index(self) -> int:
@@ -122,7 +119,7 @@ class SerialRobot:
     @cached_property
     def control_points(self) -> ControlPoints:
         body_ids = [self.model.body(name).id for name in self.link_names]
-        return control_points_from_capsules(self.model, body_ids, self.control_point_density)
+        return control_points_from_geoms(self.model, body_ids, self.control_point_density)
 
     # ---- consumers ----------------------------------------------------------------------------
     def chain(self, dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> pk.Chain:
