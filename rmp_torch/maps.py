@@ -280,6 +280,51 @@ class DistanceToSpheres(TaskMap):
         )
 
 
+class SelfDistances(TaskMap):
+    """Pairs of control-point spheres of the same robot → scalar distances, bank ``K`` = the number of pairs.
+
+    For pair ``k = (a, b)``: ``x = ‖p_a − p_b‖ − r_a − r_b``, ``ẋ = nᵀ(ṗ_a − ṗ_b)`` with ``n = (p_a − p_b)/‖p_a − p_b‖``,
+    ``J = nᵀ(J_a − J_b)`` and ``J̇q̇ = nᵀ(J̇_a q̇ − J̇_b q̇) + (‖u̇‖² − (nᵀu̇)²)/‖p_a − p_b‖``, ``u̇ = ṗ_a − ṗ_b``.  Both
+    points move with ``q``, so the Jacobians are root-referred (not factored over one parent entry, as the obstacle
+    distances are).  ``pairs [K, 2]``: indices into the parent's control points (:func:`self_collision_pairs`).
+    """
+
+    def __init__(self, pairs: Tensor) -> None:
+        super().__init__()
+        pairs = torch.as_tensor(pairs, dtype=torch.long)
+        if pairs.ndim != 2 or pairs.shape[1] != 2 or bool((pairs[:, 0] == pairs[:, 1]).any()):
+            raise ValueError(f"SelfDistances: 'pairs' must be [K, 2] indices of two different points, got shape {tuple(pairs.shape)}")
+        self.register_buffer("pairs", pairs, persistent=False)
+
+    def forward(self, parent: TaskState, context: dict[str, Tensor]) -> TaskState:
+        if parent.J is None:
+            raise ValueError("SelfDistances needs a points space with root-referred Jacobians (e.g. LinkPoints)")
+        a, b = self.pairs[:, 0], self.pairs[:, 1]
+        diff = parent.x[:, a] - parent.x[:, b]  # [B, K, 3]
+        dist = _safe_norm(diff)
+        normal = diff / dist[..., None]
+        radius = _radius(parent)
+        udot = parent.xd[:, a] - parent.xd[:, b]
+        n_udot = dot(normal, udot)
+        jac = torch.einsum("bki,bkin->bkn", normal, parent.J[:, a] - parent.J[:, b])[:, :, None, :]  # [B, K, 1, n]
+        jdqd = dot(normal, parent.Jdqd[:, a] - parent.Jdqd[:, b]) + (dot(udot, udot) - n_udot**2) / dist
+        mask = None if parent.mask is None else parent.mask[:, a] & parent.mask[:, b]
+        x = dist - radius[a][None] - radius[b][None]
+        return TaskState(x=x[..., None], xd=n_udot[..., None], J=jac, Jdqd=jdqd[..., None], mask=mask)
+
+
+def self_collision_pairs(link_index: Tensor, radii: Tensor, world_centers: Tensor, min_link_gap: int = 2) -> Tensor:
+    """``[K, 2]`` control-point pairs a self-collision leaf should guard: points on links at least ``min_link_gap``
+    apart in the chain (a joint's neighbours touch by design), whose spheres are apart at the reference pose
+    ``world_centers [P, 3]`` (a pair already overlapping there is the geometry's own, not a collision to avoid)."""
+    link = torch.as_tensor(link_index)
+    i, j = torch.triu_indices(len(link), len(link), offset=1)
+    far_in_chain = (link[j] - link[i]).abs() >= min_link_gap
+    gap = (world_centers[i] - world_centers[j]).norm(dim=-1) - radii[i] - radii[j]
+    keep = far_in_chain & (gap > 0)
+    return torch.stack([i[keep], j[keep]], dim=-1)
+
+
 class DistanceToPlanes(TaskMap):
     """Control-point spheres × half-spaces → scalar distances, bank ``K = P·L``.
 

@@ -27,7 +27,16 @@ from typing import Any
 import torch
 
 from rmp_torch.leaves import CollisionDamper, ImpedanceAttractor, JointDamping, JointLimit, OrientationAttractor
-from rmp_torch.maps import DistanceToPlanes, DistanceToSpheres, ForwardKinematics, JointSpace, LinkOrientation, LinkPoints
+from rmp_torch.maps import (
+    DistanceToPlanes,
+    DistanceToSpheres,
+    ForwardKinematics,
+    JointSpace,
+    LinkOrientation,
+    LinkPoints,
+    SelfDistances,
+    self_collision_pairs,
+)
 from rmp_torch.metric import COLLISION_SCALE_KEY, METRIC_POSITION_KEY, METRIC_ROTATION_KEY
 from rmp_torch.robots.serial_robot import SerialRobot
 from rmp_torch.tree import RMPTree
@@ -89,6 +98,17 @@ def build_rmp_vices_tree(robot: SerialRobot, config: RMPVICESTreeConfig | Mappin
                 contact_map = DistanceToPlanes(contact_points=contact_points, select="contact", moving=config.moving_planes)
                 contact_damper = CollisionDamper(**contact.kwargs(), scale_key=metric_keys[2])
                 points.add_map("contact_plane_distances", contact_map).add_leaf("contact_plane_damper", contact_damper)
+    if config.self_collision:
+        pairs = _self_collision_pairs(robot)
+        points = next((node for node in fk.children_nodes if node.name == "control_points"), None)
+        if points is None:  # no obstacle dampers: the control points are for the self-collision leaf alone
+            cp = robot.control_points
+            points = fk.add_map(
+                "control_points",
+                LinkPoints(torch.as_tensor(cp.link_index), torch.as_tensor(cp.local_centers), torch.as_tensor(cp.radii)),
+            )
+        damper = CollisionDamper(**config.collision.kwargs(), scale_key=metric_keys[2])
+        points.add_map("self_distances", SelfDistances(pairs)).add_leaf("self_damper", damper)
     if config.joint_limits or config.joint_damping:
         joints = tree.add_map("joints", JointSpace())
         if config.joint_limits:
@@ -97,6 +117,24 @@ def build_rmp_vices_tree(robot: SerialRobot, config: RMPVICESTreeConfig | Mappin
         if config.joint_damping:
             joints.add_leaf("joint_damping", JointDamping(**config.damping.kwargs()))
     return tree
+
+
+def _self_collision_pairs(robot: SerialRobot) -> torch.Tensor:
+    """The guarded control-point pairs (:func:`rmp_torch.maps.self_collision_pairs`) with the robot's home posture as
+    the reference pose (world centres from MuJoCo's own forward kinematics)."""
+    import mujoco
+    import numpy as np
+
+    model = robot.model
+    data = mujoco.MjData(model)
+    data.qpos[: robot.dof] = robot.home
+    mujoco.mj_kinematics(model, data)
+    cp = robot.control_points
+    bodies = [model.body(name).id for name in robot.link_names]
+    world = np.stack(
+        [data.xpos[bodies[k]] + data.xmat[bodies[k]].reshape(3, 3) @ c for k, c in zip(cp.link_index, cp.local_centers, strict=True)]
+    )
+    return self_collision_pairs(torch.as_tensor(cp.link_index), torch.as_tensor(cp.radii), torch.as_tensor(world))
 
 
 def _hand_points(geom_names: Sequence[str], hand_geoms: Sequence[str]) -> torch.Tensor:

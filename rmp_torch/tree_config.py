@@ -245,7 +245,7 @@ _GROUPS: dict[str, type[_Group]] = {
     "resolve": ResolveConfig,
 }
 _RESOLVE_KEYS = ("eps_rel", "eps_abs", "max_accel")
-_FLAGS = ("spheres", "planes", "joint_limits", "joint_damping", "learned_metric", "moving_planes", "moving_spheres")
+_FLAGS = ("spheres", "planes", "joint_limits", "joint_damping", "learned_metric", "moving_planes", "self_collision", "moving_spheres")
 
 
 @dataclass(frozen=True)
@@ -263,6 +263,8 @@ class RMPVICESTreeConfig:
         hand_geoms: robot geoms whose control points the flagged planes do not guard (the hand at the door).
         moving_planes: plane distances see the planes' own velocities (the opening door panel).
         moving_spheres: sphere distances see the sphere centres' velocities (obstacles that move into the arm).
+        self_collision: a collision damper (``collision``'s settings) between control points of links at least two
+            apart in the chain (:class:`rmp_torch.maps.SelfDistances`).
         resolve: the root solve's settings.
     """
 
@@ -279,6 +281,7 @@ class RMPVICESTreeConfig:
     hand_geoms: tuple[str, ...] = ()
     moving_planes: bool = False
     moving_spheres: bool = False
+    self_collision: bool = False
     resolve: ResolveConfig = field(default_factory=ResolveConfig)
 
     def __post_init__(self) -> None:
@@ -402,6 +405,7 @@ PAPER_TREE_OPTIONS: dict[str, Any] = {
     "contact_plane_collision": None,
     "moving_planes": False,
     "moving_spheres": False,
+    "self_collision": False,
 }
 
 #: The default tree of the controllers, as an option dict (the form run configs store; Table I labels each tree by
