@@ -319,3 +319,112 @@ def test_bad_scene_configs_name_the_field(results_dir, override, field, capsys):
         validate_eval_config(compose_config("evaluate", [f"checkpoint={run}", override]))
     assert main(["evaluate", f"checkpoint={run}", override]) == 2
     assert field in capsys.readouterr().err
+
+
+# ---- figures ----------------------------------------------------------------------------------------------
+def _fake_result(task, controller, frames, forces, tree_options="null", variant="", seed=0):
+    e = np.zeros(2)
+    return EvalResult(
+        task,
+        controller,
+        seed,
+        f"/runs/{task}/{controller}/{variant or 'default'}/{seed}/checkpoints/last.pt",
+        frames,
+        e + 1,
+        e + 5,
+        e,
+        e,
+        np.asarray(forces, dtype=float),
+        np.zeros((2, 2, 3)),
+        tree_options=tree_options,
+        variant=variant,
+    )
+
+
+def test_figure_groups_show_the_default_rows_in_fig_4_and_5():
+    from trainers.evaluate import figure_groups, task_default_tree
+
+    door_tree = task_default_tree("door")
+    assert door_tree != task_default_tree("traj")  # the door trains with a tree of its own
+    results = [
+        _fake_result("traj", "vices", 1503232, [1.0]),
+        _fake_result("traj", "rmp_vices", 1503232, [2.0], task_default_tree("traj")),
+        _fake_result("traj", "rmp_vices", 1503232, [3.0], '{"planes": false}', "planes=False"),
+        _fake_result("traj", "vices", 163840, [4.0]),
+        _fake_result("door", "vices", 1503232, [5.0]),
+        _fake_result("door", "rmp_vices", 1503232, [6.0], task_default_tree("traj")),  # the global tree: a door variant
+        _fake_result("door", "rmp_vices", 1503232, [7.0], door_tree, "moving_planes=True"),
+        _fake_result("door", "rmp_vices_metric_action", 1503232, [8.0]),
+    ]
+    main, variants = figure_groups(results)
+    assert main == [0, 1, 4, 6]
+    # every run of a budget with a run the main figure leaves out, the default rows among them for reference
+    assert variants == {163840: [3], 1503232: [0, 1, 2, 4, 5, 6, 7]}
+
+
+def test_figures_hold_the_forces_and_curves_of_their_runs(tmp_path, monkeypatch):
+    """The figures' data are the inputs: each histogram sums to its group's collisions, each curve is its log."""
+    import matplotlib.axes
+
+    from trainers import plots
+
+    results = [_fake_result("traj", "vices", 1000, [1.0, 2.0, 30.0]), _fake_result("traj", "rmp_vices", 1000, [4.0])]
+    hists, lines = [], []
+    original_hist, original_plot = matplotlib.axes.Axes.hist, matplotlib.axes.Axes.plot
+
+    def hist(self, x, *args, **kwargs):
+        hists.append((kwargs.get("label"), np.asarray(x)))
+        return original_hist(self, x, *args, **kwargs)
+
+    def plot(self, x, y, *args, **kwargs):
+        lines.append((self.get_ylabel(), kwargs.get("label"), np.asarray(x), np.asarray(y)))
+        return original_plot(self, x, y, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "hist", hist)
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", plot)
+    plots.plot_collision_forces(results, tmp_path / "f.png", titles={"traj": "1k frames"})
+    assert sorted((label, x.tolist()) for label, x in hists) == [
+        ("RMP-VICES (1 collisions, 1 run)", [4.0]),
+        ("VICES (3 collisions, 1 run)", [1.0, 2.0, 30.0]),
+    ]
+    runs = []
+    for seed, offset in enumerate((0.0, 2.0)):
+        run = tmp_path / f"seed{seed}"
+        (run / "logs" / "scalars" / "train").mkdir(parents=True)
+        (run / "logs" / "scalars" / "train" / "step_reward.csv").write_text(f"8,{1 + offset}\n16,{3 + offset}\n")
+        (run / "config.yaml").write_text("env:\n  episode_steps: 1024\n")
+        runs.append(("traj", "rmp_vices", seed, run))
+    plots.plot_training_curves(runs, tmp_path / "c.png")
+    ((_, label, x, y),) = [line for line in lines if line[1]]  # the step reward: the one scalar logged
+    assert label == "RMP-VICES (2 seeds)"
+    np.testing.assert_array_equal(x, [8, 16])
+    np.testing.assert_allclose(y, [2.0, 4.0])  # the mean over the two seeds
+
+
+def test_training_curves_say_why_the_episode_reward_is_empty(tmp_path, monkeypatch):
+    """A run shorter than an episode (the README quickstart) logs no episode reward: the panel says why."""
+    import matplotlib.axes
+
+    from trainers import plots
+
+    texts = []
+    original = matplotlib.axes.Axes.text
+    monkeypatch.setattr(matplotlib.axes.Axes, "text", lambda self, x, y, s, *a, **k: texts.append(s) or original(self, x, y, s, *a, **k))
+    run = tmp_path / "run"
+    (run / "logs" / "scalars" / "train").mkdir(parents=True)
+    (run / "logs" / "scalars" / "train" / "step_reward.csv").write_text("4096,0.5\n")
+    (run / "config.yaml").write_text("env:\n  episode_steps: 1024\n")
+    plots.plot_training_curves([("traj", "rmp_vices", 0, run)], tmp_path / "c.png")
+    assert texts == ["no episode finished yet\n(episodes are 1024 agent steps)"]
+    texts.clear()
+    (run / "logs" / "scalars" / "train" / "reward.csv").write_text("4096,12.0\n")
+    plots.plot_training_curves([("traj", "rmp_vices", 0, run)], tmp_path / "c.png")
+    assert texts == []
+
+
+def test_smoothing_keeps_short_curves_and_averages_long_ones():
+    from trainers.plots import smooth, smoothing_window
+
+    assert smoothing_window(59) == 1 and smoothing_window(367) == 9
+    np.testing.assert_array_equal(smooth(np.array([1.0, 5.0]), 1), [1.0, 5.0])
+    np.testing.assert_allclose(smooth(np.array([0.0, 3.0, 6.0, 3.0]), 3), [1.5, 3.0, 4.0, 4.5])

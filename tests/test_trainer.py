@@ -365,3 +365,11 @@ def test_observation_norm_stays_finite_for_a_constant_component():
     bias = 1 - math.exp(1081536 * math.log(0.99999))
     torch.testing.assert_close(finite[0, 0], (data["observation"][0, 0] - loc[0] / bias) / 1e-2)
     torch.testing.assert_close(finite[0, 1], stock[0, 1])
+
+
+def test_progress_bar_shows_no_nan_before_the_first_episode_ends():
+    from trainers.ppo import _postfix
+
+    metrics = {"step_reward": 0.1234, "collisions": 2.0, "joint_limits": 0.0}
+    assert _postfix(metrics, math.nan) == {"reward": "—", "step_r": "0.12", "collisions": "2", "joint_limits": "0"}
+    assert _postfix(metrics, 12.34)["reward"] == "12.3"

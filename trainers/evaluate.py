@@ -17,8 +17,9 @@ Outputs (``out_dir``): ``table_i.md`` / ``table_i.csv`` (per controller × task:
 episodes, collisions and joint-limit events per 100 episodes; with ``split_collisions=true`` also the collisions per
 100 episodes of each kind, :data:`rmp_torch.schema.COLLISION_KINDS`), ``episodes.csv`` (one row per episode, with
 the geom names and kind of its first collision and its collisions by kind),
-``collision_forces.png`` (paper Fig. 4), ``training_curves.png`` (paper Fig. 5, from the runs' CSV logs) and,
-with ``gif=true``, ``rollout_{task}_{controller}.gif``.
+``collision_forces.png`` (paper Fig. 4) and ``training_curves.png`` (paper Fig. 5, from the runs' CSV logs) of the
+default rows (:func:`figure_groups`), ``collision_forces_variants_{frames}.png`` / ``training_curves_variants_{frames}.png``
+of every run of a budget that has other trees or controllers, and, with ``gif=true``, ``rollout_{task}_{controller}.gif``.
 """
 
 from __future__ import annotations
@@ -42,9 +43,12 @@ from envs.scene_spec import PAPER_SCENE, SceneSpec, SceneSpecError, resolve_scen
 from rmp_torch.schema import COLLISION_KINDS
 from trainers.checkpoint import LAST, checkpoint_location, file_digest, load_checkpoint
 from trainers.config import (
+    CONFIG_DIR,
     LEGACY_TREE_OPTIONS,
     ConfigError,
     canonical_tree_options,
+    complete_tree_options,
+    resolved_tree_options,
     run_tree_options,
     split_variant_label,
     tree_options_field,
@@ -526,6 +530,93 @@ def budget_keys(results: list[EvalResult]) -> list[str]:
     return [_label(r) + (f"@{_frames_label(int(r.frames))}" if len(budgets[(r.task, _label(r))]) > 1 else "") for r in results]
 
 
+# ---- figures ----------------------------------------------------------------------------------------
+#: The controllers of the paper's Fig. 4 and 5.
+PAPER_CONTROLLERS = ("vices", "rmp_vices")
+
+
+def task_default_tree(task: str, config_dir: str | Path | None = None) -> str:
+    """The tree a ``task`` trains RMP-VICES with by default, as :class:`EvalResult` stores it (``tree_options``): today's
+    ``DEFAULT_TREE_OPTIONS`` under the task's own ``tree_options`` (``configs/task/{task}.yaml``; the door has some)."""
+    path = Path(config_dir or CONFIG_DIR) / "task" / f"{task}.yaml"
+    given = OmegaConf.select(OmegaConf.load(path), "tree_options", default=None) if path.is_file() else None
+    task_options = OmegaConf.to_container(given, resolve=True) if given else None
+    return json.dumps(canonical_tree_options(complete_tree_options(resolved_tree_options(None, task_options))), sort_keys=True)
+
+
+def is_default_row(result: EvalResult, default_trees: Mapping[str, str]) -> bool:
+    """VICES, or RMP-VICES trained with its task's default tree (``default_trees``: :func:`task_default_tree` per task)."""
+    if result.controller not in PAPER_CONTROLLERS:
+        return False
+    return result.controller == "vices" or result.tree_options == default_trees[result.task]
+
+
+def figure_groups(results: list[EvalResult]) -> tuple[list[int], dict[int, list[int]]]:
+    """Which results each figure shows: ``(main, variants)``, indices into ``results``.
+
+    ``main`` (Fig. 4 and 5): per task the default rows (:func:`is_default_row`) of the largest budget that has one,
+    the paper's budget in the shipped results; a task without a default row: all its runs of its largest budget.
+    ``variants``: per budget (agent frames) every run of that budget, the default rows included for reference, for
+    each budget that holds a run ``main`` does not show."""
+    trees = {task: task_default_tree(task) for task in {r.task for r in results}}
+    main: list[int] = []
+    for task in sorted(trees):
+        mine = [i for i, r in enumerate(results) if r.task == task]
+        default = [i for i in mine if is_default_row(results[i], trees)]
+        pool = default or mine
+        top = max(int(results[i].frames) for i in pool)
+        main += [i for i in pool if int(results[i].frames) == top]
+    shown = set(main)
+    budgets = sorted({int(r.frames) for r in results})
+    variants = {}
+    for frames in budgets:
+        these = [i for i, r in enumerate(results) if int(r.frames) == frames]
+        if any(i not in shown for i in these):
+            variants[frames] = these
+    return sorted(main), variants
+
+
+def _own_tree_name(task: str) -> str:
+    """``"the door's tree"``: how the figures name a task's own default tree (one that differs from the global one)."""
+    return f"the {_NAMES.get(task, task).split('-')[0]}'s tree"
+
+
+def _figure_key(result: EvalResult, default_trees: Mapping[str, str]) -> str:
+    """A result's group in a variants figure: the controller with its tree variant; a task's own default tree (the
+    door's) is named as such rather than by its difference from the global default."""
+    if result.controller == "rmp_vices" and result.variant and result.tree_options == default_trees[result.task]:
+        return variant_label(result.controller, _own_tree_name(result.task))
+    return _label(result)
+
+
+def write_figures(results: list[EvalResult], out_dir: Path) -> dict[str, Path]:
+    """Fig. 4 and 5 of the default rows, and a pair of figures per budget with other trees or controllers
+    (:func:`figure_groups`); returns the files by output name."""
+    main, variants = figure_groups(results)
+    trees = {task: task_default_tree(task) for task in {r.task for r in results}}
+    outputs: dict[str, Path] = {}
+
+    def pair(indices: list[int], keys: list[str], titles: dict[str, str], suffix: str) -> None:
+        chosen = [results[i] for i in indices]
+        forces, curves = out_dir / f"collision_forces{suffix}.png", out_dir / f"training_curves{suffix}.png"
+        outputs[f"collision_forces{suffix}_png"] = plot_collision_forces(chosen, forces, keys=keys, titles=titles)
+        runs = [(r.task, key, r.seed, _run_dir_of(Path(r.checkpoint))) for r, key in zip(chosen, keys)]
+        outputs[f"training_curves{suffix}_png"] = plot_training_curves(runs, curves, titles=titles)
+
+    titles = {results[i].task: f"{_frames_label(int(results[i].frames))} frames" for i in main}
+    own = {r.task for r in (results[i] for i in main) if r.controller == "rmp_vices" and r.variant and r.tree_options == trees[r.task]}
+    for task in own:
+        titles[task] += f", RMP-VICES with {_own_tree_name(task)}"
+    # the main figure holds one tree per controller and task: its groups are the controllers
+    main_keys = [results[i].controller if is_default_row(results[i], trees) else _label(results[i]) for i in main]
+    pair(main, main_keys, titles, "")
+    for frames, indices in variants.items():
+        label = _frames_label(frames)
+        every = {results[i].task: f"every run at {label} frames" for i in indices}
+        pair(indices, [_figure_key(results[i], trees) for i in indices], every, f"_variants_{label}")
+    return outputs
+
+
 def write_episodes(results: list[EvalResult], path: Path) -> Path:
     """One CSV row per evaluated episode: its outcome, then its first collision (geom names, the robot's first, and
     kind; empty without one) and its collisions by kind."""
@@ -619,10 +710,7 @@ def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
         "table_csv": csv_path,
         "episodes_csv": write_episodes(results, out_dir / "episodes.csv"),
     }
-    keys = budget_keys(results)
-    outputs["collision_forces_png"] = plot_collision_forces(results, out_dir / "collision_forces.png", keys=keys)
-    runs = [(r.task, key, r.seed, _run_dir_of(Path(r.checkpoint))) for r, key in zip(results, keys)]
-    outputs["training_curves_png"] = plot_training_curves(runs, out_dir / "training_curves.png")
+    outputs.update(write_figures(results, out_dir))
     if cfg.gif:
         done: set[tuple[str, str]] = set()
         for r in results:

@@ -421,9 +421,10 @@ def _progress(cfg: DictConfig, total: int, initial: int):
 
 
 def _postfix(metrics: dict[str, float], reward: float) -> dict[str, str]:
-    """Progress-bar fields: the latest episode return, this batch's mean step reward and safety events."""
+    """Progress-bar fields: the latest finished episode's return (``—`` before the first episode ends: episodes are
+    ``env.episode_steps`` agent steps, longer than a short run), this batch's mean step reward and safety events."""
     return {
-        "reward": f"{reward:.1f}",
+        "reward": f"{reward:.1f}" if math.isfinite(reward) else "—",
         "step_r": f"{metrics['step_reward']:.2f}",
         "collisions": f"{metrics['collisions']:.0f}",
         "joint_limits": f"{metrics['joint_limits']:.0f}",
