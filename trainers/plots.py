@@ -124,7 +124,8 @@ def plot_collision_forces(results, path: Path, keys: list[str] | None = None, *,
         ax.set_xlabel("collision force (N)")
         ax.set_ylabel("colliding agent steps")
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), frameon=False)
-    fig.tight_layout()
+    # no tight_layout: it would shrink the axes to fit a long legend under them; the saved canvas grows instead
+    fig.subplots_adjust(wspace=0.28)
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
