@@ -132,6 +132,14 @@ def test_bad_configs_fail_naming_the_field(overrides, field, tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
+def test_a_task_env_option_of_the_task_class_is_accepted():
+    """``task.env_kwargs`` may name the task env's own keywords (not only the base env's): the block's reward options."""
+    overrides = ["task=block", "+task.env_kwargs.h2c_scale=5.0", "+task.env_kwargs.terminate_on_success=false"]
+    validate_train_config(compose_config("train", overrides))
+    with pytest.raises(ConfigError, match=r"task\.env_kwargs\.h2c_scale"):
+        validate_train_config(compose_config("train", ["task=block", "+task.env_kwargs.h2c_scale=-1"]))
+
+
 def test_resume_with_a_changed_config_names_the_field(runs):
     cfg = compose_config("train", [*TINY, f"run_dir={runs['root'] / 'a'}", "loss.clip_epsilon=0.3"])
     with pytest.raises(ConfigError, match=r"loss\.clip_epsilon"):

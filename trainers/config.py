@@ -178,7 +178,7 @@ def validate_train_config(cfg: DictConfig) -> None:
     from trainers.collectors import validate_collector_config
 
     validate_collector_config(cfg)
-    _check_kwargs("task.env_kwargs", cfg.task.env_kwargs, [getattr(envs, cfg.task.env_class), JacoBatchedEnv.__init__])
+    _check_kwargs("task.env_kwargs", cfg.task.env_kwargs, [getattr(envs, cfg.task.env_class).__init__, JacoBatchedEnv.__init__])
     _check_env_kwargs(cfg)
     _validate_controller(cfg)
     validate_tree_options(cfg)
