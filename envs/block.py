@@ -140,14 +140,25 @@ class BlockReward:
         r_c2g: maximal cube → goal reward (5): the task term; must exceed ``r_h2c`` (paper) so that
             moving the block to the goal pays more than hovering at the block.
         scale: 1/m inside the tanh (20, paper eq. 7): the terms fall to half at ≈ 2.7 cm.
+        h2c_scale: 1/m inside the hand → cube term's tanh (``None``: ``scale``, the paper's).  At 20 the term is
+            ≈ 0.002 at the reset's hand-to-block distance (14–27 cm): no gradient towards the block; 5 keeps it
+            ≈ 0.13–0.4 there (``BlockEnv(h2c_scale=5)``).
     """
 
     r_h2c: float = 1.0
     r_c2g: float = 5.0
     scale: float = 20.0
+    h2c_scale: float | None = None
 
     def __post_init__(self) -> None:
         validate_block_weights(self.r_h2c, self.r_c2g, self.scale)
+        if self.h2c_scale is not None and not (np.isfinite(self.h2c_scale) and self.h2c_scale > 0):
+            raise ValueError(f"h2c_scale must be finite and > 0, got {self.h2c_scale}")
+
+    @property
+    def hand_scale(self) -> float:
+        """The hand → cube term's scale, 1/m: ``h2c_scale``, else ``scale``."""
+        return self.scale if self.h2c_scale is None else self.h2c_scale
 
 
 def validate_block_weights(r_h2c: float, r_c2g: float, scale: float = 20.0) -> None:
@@ -159,21 +170,25 @@ def validate_block_weights(r_h2c: float, r_c2g: float, scale: float = 20.0) -> N
         raise ValueError(f"r_c2g ({r_c2g}) must be greater than r_h2c ({r_h2c}) (paper eq. 7)")
 
 
-def block_reward(d_h2c: np.ndarray, d_c2g: np.ndarray, r_h2c: float = 1.0, r_c2g: float = 5.0, scale: float = 20.0) -> np.ndarray:
+def block_reward(
+    d_h2c: np.ndarray, d_c2g: np.ndarray, r_h2c: float = 1.0, r_c2g: float = 5.0, scale: float = 20.0, h2c_scale: float | None = None
+) -> np.ndarray:
     """Per-tick block reward (paper eq. 7), vectorised over envs.
 
     Args:
         d_h2c: ``[N]`` distance end-effector site → block centre, m.
         d_c2g: ``[N]`` distance block centre → goal, m.
-        r_h2c, r_c2g, scale: see :class:`BlockReward` (validated: ``r_c2g > r_h2c > 0``).
+        r_h2c, r_c2g, scale, h2c_scale: see :class:`BlockReward` (validated: ``r_c2g > r_h2c > 0``).
 
     Returns:
         ``[N]`` reward in ``[0, r_h2c + r_c2g]``.
     """
     validate_block_weights(r_h2c, r_c2g, scale)
+    hand = scale if h2c_scale is None else h2c_scale
+    validate_block_weights(r_h2c, r_c2g, hand)
     d_h2c = np.asarray(d_h2c, dtype=np.float64)
     d_c2g = np.asarray(d_c2g, dtype=np.float64)
-    return r_h2c * (1.0 - np.tanh(scale * d_h2c)) + r_c2g * (1.0 - np.tanh(scale * d_c2g))
+    return r_h2c * (1.0 - np.tanh(hand * d_h2c)) + r_c2g * (1.0 - np.tanh(scale * d_c2g))
 
 
 def block_success(d_c2g: np.ndarray) -> np.ndarray:

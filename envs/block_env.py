@@ -14,7 +14,8 @@ into :class:`~envs.base.JacoBatchedEnv`:
 * reward, per control tick: :func:`envs.block.block_reward` (paper eq. 7, weights ``reward_config``,
   default :class:`envs.block.BlockReward`) of the new state divided by ``ticks_per_agent_step`` (an
   agent step sums to eq. 7's per-step value) plus the base env's safety penalties;
-  success (block centre within :data:`envs.block.GOAL_TOLERANCE` of the goal) terminates the episode;
+  success (block centre within :data:`envs.block.GOAL_TOLERANCE` of the goal) terminates the episode
+  (``terminate_on_success=False``: it runs on to the time limit, as the paper's);
 * allowed contacts: the hand (:data:`envs.workcell.HAND_GEOMS`) on the block (:data:`envs.block.BLOCK_TASK_GEOMS`);
   every other robot contact (table, pedestal, obstacles, self) is a collision;
 * RMP plane (``P = 1``, masked in): the table top (:func:`envs.block.block_planes`).
@@ -27,6 +28,7 @@ Training variant: parked, mask 0.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import mujoco
@@ -47,6 +49,11 @@ class BlockEnv(JacoBatchedEnv):
         eval_obstacles: the scene's random spheres per episode (evaluation scenes) instead of parking them.
         reward_config: the eq. 7 weights (:class:`envs.block.BlockReward`, validated).
         scene: the obstacle spheres (:class:`envs.scene_spec.SceneSpec`, default the paper's 2 static 5 cm spheres).
+        h2c_scale: the hand → cube term's scale, 1/m (:attr:`envs.block.BlockReward.h2c_scale`; ``None``: that of
+            ``reward_config``).  A scalar, so that ``task.env_kwargs.h2c_scale=5`` sets it from the command line.
+        terminate_on_success: end the episode when the block reaches the goal (default).  ``False`` keeps it
+            running to the time limit, as the paper's episodes (only collisions and joint-limit events end them):
+            with no success bonus, ending there forfeits the reward of holding the block at the goal.
         **kwargs: :class:`~envs.base.JacoBatchedEnv` options (substeps, max_ticks, seed, …);
             ``base_pos`` defaults to :data:`envs.workcell.BASE_POS`.
     """
@@ -56,10 +63,19 @@ class BlockEnv(JacoBatchedEnv):
     observation_size = block.BLOCK_OBS_DIM
 
     def __init__(
-        self, num_envs: int = 1, *, eval_obstacles: bool = False, reward_config: block.BlockReward | None = None, **kwargs
+        self,
+        num_envs: int = 1,
+        *,
+        eval_obstacles: bool = False,
+        reward_config: block.BlockReward | None = None,
+        h2c_scale: float | None = None,
+        terminate_on_success: bool = True,
+        **kwargs,
     ) -> None:
         self.eval_obstacles = eval_obstacles
-        self.reward_config = reward_config if reward_config is not None else block.BlockReward()
+        config = reward_config if reward_config is not None else block.BlockReward()
+        self.reward_config = config if h2c_scale is None else dataclasses.replace(config, h2c_scale=float(h2c_scale))
+        self.terminate_on_success = bool(terminate_on_success)
         kwargs.setdefault("base_pos", tuple(workcell.BASE_POS))
         super().__init__(num_envs, **kwargs)
 
@@ -128,7 +144,9 @@ class BlockEnv(JacoBatchedEnv):
         d_h2c, d_c2g = self.distances()
         c = self.reward_config
         # per tick = per agent step / T, as the trajectory task: an agent step sums to paper eq. 7
-        return block.block_reward(d_h2c, d_c2g, c.r_h2c, c.r_c2g, c.scale) / self.ticks_per_agent_step, block.block_success(d_c2g)
+        reward = block.block_reward(d_h2c, d_c2g, c.r_h2c, c.r_c2g, c.scale, c.h2c_scale) / self.ticks_per_agent_step
+        success = block.block_success(d_c2g) if self.terminate_on_success else np.zeros(self.num_envs, dtype=bool)
+        return reward, success
 
     def _write_observation(self, out: np.ndarray) -> None:
         out[:, 0:7] = self._ee_block

@@ -187,6 +187,37 @@ def test_block_reward_hand_calculation_and_success() -> None:
     assert out["terminated"].tolist() == [[False], [True]] and out["reward"][1, 0] * env.ticks_per_agent_step > 4.9
 
 
+def test_block_hand_term_scale_option_reaches_the_reset_distance() -> None:
+    """``h2c_scale``: the hand → cube term by hand at the reset's distances; the default is the paper's 20 (≈ 0 there)."""
+    env, shaped = BlockEnv(2, seed=5, dtype=torch.float64), BlockEnv(2, seed=5, dtype=torch.float64, h2c_scale=5.0)
+    out, out_shaped = random_steps(env, 5)["next"], random_steps(shaped, 5)["next"]
+    h2c, c2g = shaped.distances()
+    assert np.allclose(h2c, env.distances()[0]) and (h2c > 0.1).all()  # the same states, the hand well off the block
+    for i in range(2):
+        paper = 1 - math.tanh(20 * h2c[i]) + 5 * (1 - math.tanh(20 * c2g[i]))
+        wide = 1 - math.tanh(5 * h2c[i]) + 5 * (1 - math.tanh(20 * c2g[i]))
+        assert out["reward"][i, 0].item() * env.ticks_per_agent_step == pytest.approx(paper, abs=1e-9)
+        assert out_shaped["reward"][i, 0].item() * env.ticks_per_agent_step == pytest.approx(wide, abs=1e-9)
+        assert wide - paper > 0.05  # the wide term pays where the paper's is ≈ 0
+    assert env.reward_config.hand_scale == 20.0 and shaped.reward_config.hand_scale == 5.0
+    with pytest.raises(ValueError, match="scale"):
+        BlockEnv(1, h2c_scale=0.0)
+
+
+def test_block_success_need_not_end_the_episode() -> None:
+    """``terminate_on_success=False``: the block on the goal keeps the episode running and paying ≈ 5 per agent step
+    (the default ends it there, with nothing more to earn)."""
+    env = BlockEnv(1, seed=5, dtype=torch.float64, terminate_on_success=False)
+    env.reset()
+    env.set_task([0], env.goal_position[0][None], env.goal_position[0][None])
+    td = env.current_state()
+    for _ in range(3):
+        out = env.step(hold(td))["next"]
+        assert not out["terminated"][0, 0] and not out["done"][0, 0]
+        assert out["reward"][0, 0] * env.ticks_per_agent_step > 4.9
+        td = out
+
+
 # ---- the door plane follows the hinge -------------------------------------------------------------
 def _panel_front_point(env: DoorEnv, i: int) -> np.ndarray:
     """Centre of the door panel's front (robot-side) face, from MuJoCo's geom frame."""
