@@ -435,3 +435,19 @@ def test_smoothing_keeps_short_curves_and_averages_long_ones():
     assert smoothing_window(59) == 1 and smoothing_window(367) == 9
     np.testing.assert_array_equal(smooth(np.array([1.0, 5.0]), 1), [1.0, 5.0])
     np.testing.assert_allclose(smooth(np.array([0.0, 3.0, 6.0, 3.0]), 3), [1.5, 3.0, 4.0, 4.5])
+
+
+def test_runs_trained_with_task_options_get_their_own_table_row():
+    """A run whose task options differ (another reward, another episode end) is labelled by them, so Table I never
+    pools it with the task's default runs; a run without any keeps the bare label."""
+    from trainers.config import compose_config
+    from trainers.evaluate import _tree_fields
+
+    default = _tree_fields(compose_config("train", ["task=block", "controller=vices"]))
+    options = ["+task.env_kwargs.h2c_scale=5.0", "+task.env_kwargs.terminate_on_success=false"]
+    shaped = _tree_fields(compose_config("train", ["task=block", "controller=vices", *options]))
+    assert default["variant"] == ""
+    assert shaped["variant"] == "task: h2c_scale=5, terminate_on_success=False"
+    frames = 1_503_232
+    results = [_fake_result("block", "vices", frames, [], seed=0, **default), _fake_result("block", "vices", frames, [], seed=1, **shaped)]
+    assert len({row["controller"] for row in table_rows(results)}) == 2

@@ -286,11 +286,21 @@ def with_deployed_tree(state: dict, tree_options: Mapping[str, Any]) -> dict:
     return {**state, "cfg": OmegaConf.to_container(cfg)}
 
 
+def _short(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
 def _tree_fields(cfg: DictConfig) -> dict[str, str]:
-    """``tree_options`` (sorted JSON) and ``variant`` of :class:`EvalResult` for a run config."""
+    """``tree_options`` (sorted JSON) and ``variant`` of :class:`EvalResult` for a run config: how its tree differs from
+    the default, then the task options it was trained with (``task.env_kwargs``: another reward or episode end is
+    another row of Table I, never pooled with the task's default)."""
     options = run_tree_options(cfg)
     canonical = None if options is None else canonical_tree_options(options)
-    return {"tree_options": json.dumps(canonical, sort_keys=True), "variant": tree_variant(options)}
+    given = cfg.task.get("env_kwargs", None)
+    env_kwargs = OmegaConf.to_container(given, resolve=True) if isinstance(given, DictConfig) else dict(given or {})
+    task_label = ", ".join(f"{key}={_short(value)}" for key, value in sorted(env_kwargs.items()))
+    variant = ", ".join(part for part in (tree_variant(options), f"task: {task_label}" if task_label else "") if part)
+    return {"tree_options": json.dumps(canonical, sort_keys=True), "variant": variant}
 
 
 def cached_evaluate_checkpoint(
