@@ -451,3 +451,6 @@ def test_runs_trained_with_task_options_get_their_own_table_row():
     frames = 1_503_232
     results = [_fake_result("block", "vices", frames, [], seed=0, **default), _fake_result("block", "vices", frames, [], seed=1, **shaped)]
     assert len({row["controller"] for row in table_rows(results)}) == 2
+    # and the figures of the default rows leave it out
+    trees = {"block": evaluate_module.task_default_tree("block")}
+    assert [evaluate_module.is_default_row(r, trees) for r in results] == [True, False]

@@ -286,6 +286,10 @@ def with_deployed_tree(state: dict, tree_options: Mapping[str, Any]) -> dict:
     return {**state, "cfg": OmegaConf.to_container(cfg)}
 
 
+#: How a row label names the task options a run was trained with (:func:`_tree_fields`).
+TASK_OPTIONS_LABEL = "task: "
+
+
 def _short(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
@@ -299,7 +303,7 @@ def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     given = cfg.task.get("env_kwargs", None)
     env_kwargs = OmegaConf.to_container(given, resolve=True) if isinstance(given, DictConfig) else dict(given or {})
     task_label = ", ".join(f"{key}={_short(value)}" for key, value in sorted(env_kwargs.items()))
-    variant = ", ".join(part for part in (tree_variant(options), f"task: {task_label}" if task_label else "") if part)
+    variant = ", ".join(part for part in (tree_variant(options), f"{TASK_OPTIONS_LABEL}{task_label}" if task_label else "") if part)
     return {"tree_options": json.dumps(canonical, sort_keys=True), "variant": variant}
 
 
@@ -584,8 +588,9 @@ def task_default_tree(task: str, config_dir: str | Path | None = None) -> str:
 
 
 def is_default_row(result: EvalResult, default_trees: Mapping[str, str]) -> bool:
-    """VICES, or RMP-VICES trained with its task's default tree (``default_trees``: :func:`task_default_tree` per task)."""
-    if result.controller not in PAPER_CONTROLLERS:
+    """VICES, or RMP-VICES trained with its task's default tree (``default_trees``: :func:`task_default_tree` per task),
+    on the task as it is by default (no task options, :func:`_tree_fields`)."""
+    if result.controller not in PAPER_CONTROLLERS or TASK_OPTIONS_LABEL in result.variant:
         return False
     return result.controller == "vices" or result.tree_options == default_trees[result.task]
 
@@ -623,7 +628,8 @@ def _own_tree_name(task: str) -> str:
 def _figure_key(result: EvalResult, default_trees: Mapping[str, str]) -> str:
     """A result's group in a variants figure: the controller with its tree variant; a task's own default tree (the
     door's) is named as such rather than by its difference from the global default."""
-    if result.controller == "rmp_vices" and result.variant and result.tree_options == default_trees[result.task]:
+    own = result.variant and TASK_OPTIONS_LABEL not in result.variant
+    if result.controller == "rmp_vices" and own and result.tree_options == default_trees[result.task]:
         return variant_label(result.controller, _own_tree_name(result.task))
     return _label(result)
 
@@ -643,7 +649,11 @@ def write_figures(results: list[EvalResult], out_dir: Path) -> dict[str, Path]:
         outputs[f"training_curves{suffix}_png"] = plot_training_curves(runs, curves, titles=titles)
 
     titles = {results[i].task: f"{_frames_label(int(results[i].frames))} frames" for i in main}
-    own = {r.task for r in (results[i] for i in main) if r.controller == "rmp_vices" and r.variant and r.tree_options == trees[r.task]}
+    own = {
+        r.task
+        for r in (results[i] for i in main)
+        if r.controller == "rmp_vices" and r.variant and TASK_OPTIONS_LABEL not in r.variant and r.tree_options == trees[r.task]
+    }
     for task in own:
         titles[task] += f", RMP-VICES with {_own_tree_name(task)}"
     # the main figure holds one tree per controller and task: its groups are the controllers
