@@ -85,8 +85,6 @@ CLIPPED_KEY = ("controller", "clipped_fraction")
 #: A caller's partial-step mask, kept by :class:`AgentRateTransform` for its later ticks.
 _CALLER_STEP_KEY = "_agent_rate_step"
 
-_ROBOT_KEYS = ROBOT_KEYS
-
 
 def _get(tensordict: TensorDictBase, key: tuple[str, ...] | str, user: str) -> Tensor:
     value = tensordict.get(key, None)
@@ -187,7 +185,7 @@ class ControllerTransform(Transform):
     def _read_state(self, tensordict: TensorDictBase) -> dict[str, Tensor]:
         name = type(self).__name__
         robot = _get(tensordict, self.robot_key, name)
-        state = {k: _get(robot, k, f"{name} ('{self.robot_key}' entry)") for k in _ROBOT_KEYS}
+        state = {k: _get(robot, k, f"{name} ('{self.robot_key}' entry)") for k in ROBOT_KEYS}
         if self.needs_obstacles():
             obstacles = _get(tensordict, self.obstacles_key, name)
             state.update({k: _get(obstacles, k, f"{name} ('{self.obstacles_key}' entry)") for k in OBSTACLE_KEYS})

@@ -82,6 +82,7 @@ class _Group:
 
     POSITIVE: ClassVar[frozenset[str]] = frozenset()
     OPTIONAL: ClassVar[frozenset[str]] = frozenset()
+    BOOLS: ClassVar[frozenset[str]] = frozenset({"curvature"})
 
     def __post_init__(self) -> None:
         self._validate(type(self).__name__)
@@ -91,7 +92,7 @@ class _Group:
             value = getattr(self, f.name)
             if value is INHERIT:
                 continue
-            if f.type in ("bool", bool):
+            if f.name in self.BOOLS:
                 _check_bool(f"{path}.{f.name}", value)
             else:
                 checked = _check_number(f"{path}.{f.name}", value, positive=f.name in self.POSITIVE, allow_none=f.name in self.OPTIONAL)
@@ -159,17 +160,6 @@ class CollisionOverride(_Group):
     rest_speed: Any = INHERIT
     repulsion: Any = INHERIT
     length: Any = INHERIT
-
-    def _validate(self, path: str) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if value is INHERIT:
-                continue
-            if f.name == "curvature":
-                _check_bool(f"{path}.{f.name}", value)
-            else:
-                checked = _check_number(f"{path}.{f.name}", value, positive=f.name in self.POSITIVE, allow_none=f.name in self.OPTIONAL)
-                object.__setattr__(self, f.name, checked)
 
     def sparse(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not INHERIT}

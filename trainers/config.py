@@ -446,7 +446,7 @@ def tree_variant(options: Mapping[str, Any] | None) -> str:
     whole = (set(options) | set(DEFAULT_TREE_OPTIONS)) - both
     mine, default = _flatten(dict(options), whole=whole), _flatten(DEFAULT_TREE_OPTIONS, whole=whole)
     keys = sorted(set(mine) | set(default))
-    return ", ".join(f"{key}={_short(mine.get(key, '-'))}" for key in keys if mine.get(key, "-") != default.get(key, "-"))
+    return ", ".join(f"{key}={short_value(mine.get(key, '-'))}" for key in keys if mine.get(key, "-") != default.get(key, "-"))
 
 
 def variant_label(controller: str, variant: str) -> str:
@@ -471,5 +471,6 @@ def _flatten(options: Mapping[str, Any], prefix: str = "", whole: set[str] = fro
     return flat
 
 
-def _short(value: Any) -> str:
+def short_value(value: Any) -> str:
+    """A label's value: floats in ``%g`` (``6000.0`` → ``6000``), anything else as ``str``."""
     return f"{value:g}" if isinstance(value, float) else str(value)

@@ -50,6 +50,7 @@ from trainers.config import (
     complete_tree_options,
     resolved_tree_options,
     run_tree_options,
+    short_value,
     split_variant_label,
     tree_options_field,
     tree_variant,
@@ -290,10 +291,6 @@ def with_deployed_tree(state: dict, tree_options: Mapping[str, Any]) -> dict:
 TASK_OPTIONS_LABEL = "task: "
 
 
-def _short(value: Any) -> str:
-    return f"{value:g}" if isinstance(value, float) else str(value)
-
-
 def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     """``tree_options`` (sorted JSON) and ``variant`` of :class:`EvalResult` for a run config: how its tree differs from
     the default, then the task options it was trained with (``task.env_kwargs``: another reward or episode end is
@@ -302,7 +299,7 @@ def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     canonical = None if options is None else canonical_tree_options(options)
     given = cfg.task.get("env_kwargs", None)
     env_kwargs = OmegaConf.to_container(given, resolve=True) if isinstance(given, DictConfig) else dict(given or {})
-    task_label = ", ".join(f"{key}={_short(value)}" for key, value in sorted(env_kwargs.items()))
+    task_label = ", ".join(f"{key}={short_value(value)}" for key, value in sorted(env_kwargs.items()))
     variant = ", ".join(part for part in (tree_variant(options), f"{TASK_OPTIONS_LABEL}{task_label}" if task_label else "") if part)
     return {"tree_options": json.dumps(canonical, sort_keys=True), "variant": variant}
 
