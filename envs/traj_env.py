@@ -10,7 +10,8 @@ of simulated time without safety events (``tests/test_env_traj.py``).
 
 Observation ``[N, 29]`` (world frame): end-effector position (3, m), orientation quaternion (4,
 w x y z), linear velocity (3, m/s), angular velocity (3, rad/s), the via points (4 × 3, m) and
-their visited flags (4, 0/1).
+their visited flags (4, 0/1); with the ``target_offset`` option 3 more entries, the current via point minus the
+end-effector position (m).
 
 Reward, **per control tick** (VICES values, docs/modelling.md, Tasks), with ``T = ticks_per_agent_step``
 (25 at 500 Hz control and a 20 Hz policy):
@@ -67,6 +68,10 @@ class TrajFollowEnv(JacoBatchedEnv):
             ``dense_scale`` (the dense term's largest value), so that finishing beats hovering.  Under the paper's
             reward reaching a via point swaps a dense term of ≈ 22.6 per agent step (5 cm from it) for ≈ 16.1–2.8
             (10–30 cm from the next), and hovering just outside the reach radius pays about what finishing does.
+        target_offset: a task option, off by default: the observation gains 3 entries (``[N, 32]``), the current via
+            point minus the end-effector position (m, world; the last via point's once all are visited).  The paper's
+            observation holds the 4 via points and their visited flags, so a policy must pick the current one out
+            of them through the flags before it can steer at it.
         scene: (a :class:`~envs.base.JacoBatchedEnv` option) the obstacle spheres, :class:`envs.scene_spec.SceneSpec`.
         **kwargs: :class:`~envs.base.JacoBatchedEnv` options (substeps, max_ticks, seed, …).
     """
@@ -89,11 +94,15 @@ class TrajFollowEnv(JacoBatchedEnv):
         obstacle_margin: float = 0.05,
         arm_clearance: float = 0.05,
         progress_reward: bool = False,
+        target_offset: bool = False,
         **kwargs,
     ) -> None:
         if not isinstance(progress_reward, bool):
             raise ValueError(f"TrajFollowEnv 'progress_reward' must be true or false, got {progress_reward!r}")
-        self.progress_reward = progress_reward
+        if not isinstance(target_offset, bool):
+            raise ValueError(f"TrajFollowEnv 'target_offset' must be true or false, got {target_offset!r}")
+        self.progress_reward, self.target_offset = progress_reward, target_offset
+        self.observation_size = traj.TRAJ_OBS_DIM + (3 if target_offset else 0)
         if progress_reward:
             completion_bonus = max(completion_bonus, dense_scale)
         self.eval_obstacles = eval_obstacles
@@ -236,9 +245,11 @@ class TrajFollowEnv(JacoBatchedEnv):
     def _update_targets(self, rows: np.ndarray) -> None:
         """After a reset or a reach: current target and the observation's visited flags of ``rows``."""
         self._target[rows] = self.via_points[rows, np.minimum(self.current[rows], N_VIA - 1)]
-        self.observation_buffer[rows, 13 + 3 * N_VIA :] = self.visited[rows]
+        self.observation_buffer[rows, traj.TRAJ_OBS_LAYOUT["visited"]] = self.visited[rows]
 
     def _write_observation(self, out: np.ndarray) -> None:
         # EE position, quaternion, linear and angular velocity are consecutive sensors: one block copy;
         # the via points and flags are written when they change (_reset_task, _update_targets)
         out[:, 0:13] = self._ee_block
+        if self.target_offset:
+            np.subtract(self._target, self.arm.ee_position, out=out[:, traj.TRAJ_OBS_DIM :])

@@ -127,6 +127,23 @@ def test_progress_reward_makes_reaching_and_finishing_pay() -> None:
         TrajFollowEnv(1, progress_reward="yes")
 
 
+@pytest.mark.parametrize("current", [0, 2])
+def test_target_offset_is_the_current_via_point_minus_the_end_effector(current: int) -> None:
+    """The option's 3 extra entries follow the current via point, through a reach, and leave the paper's 29 alone."""
+    env = TrajFollowEnv(1, seed=0, dtype=torch.float64, target_offset=True)
+    plain = TrajFollowEnv(1, seed=0, dtype=torch.float64)
+    assert env.observation_spec["observation"].shape == (1, 32)
+    td, td_plain = env.reset(), plain.reset()
+    assert torch.equal(td["observation"][:, :29], td_plain["observation"])
+    points = _scene(env, np.array([0.0, 0.0, 0.049]), current=current)  # inside the reach radius: reached next tick
+    td = env.step(hold(env.current_state()))["next"]
+    ee = td["robot", "ee_position"][0].numpy()
+    assert td["observation"][0, 25 + current].item() == 1.0  # reached, so the next via point is current
+    np.testing.assert_allclose(td["observation"][0, 29:].numpy(), points[0, current + 1] - ee, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="'target_offset'"):
+        TrajFollowEnv(1, target_offset=1)
+
+
 def test_truncation_after_max_ticks() -> None:
     env = TrajFollowEnv(2, seed=0, max_ticks=5)
     rollout = env.rollout(5, hold)
