@@ -57,6 +57,8 @@ class Contacts:
         geom: ``[C, 2]`` int32, its geom ids (MuJoCo's ``geom1``, ``geom2``).
         dist: ``[C]`` distance between the geoms (m; negative: penetration).
         force: ``[C, 6]`` force and torque in the contact frame (normal first, N and N·m) from the last constraint solve.
+        included: ``[C]`` bool, the contact has constraint rows (MuJoCo C's ``exclude == 0``: within its margin, and
+            not excluded by the model).
     """
 
     valid: torch.Tensor
@@ -64,6 +66,7 @@ class Contacts:
     geom: torch.Tensor
     dist: torch.Tensor
     force: torch.Tensor
+    included: torch.Tensor
 
 
 def dense_inertia_index(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
@@ -133,6 +136,8 @@ class WarpSim:
         self.mocap_pos = wp.to_torch(d.mocap_pos)
         self.time = wp.to_torch(d.time)
         self._qacc_warmstart = wp.to_torch(d.qacc_warmstart)
+        # what the integrator advances: a world left out of a step gets these back
+        self._integrated = [self.qpos, self.qvel, wp.to_torch(d.act), self._qacc_warmstart, self.time]
         self._inertia_csr = wp.to_torch(d.M)
         src, dst = dense_inertia_index(model)
         self._inertia_src = torch.as_tensor(src, device=self.device)
@@ -172,21 +177,37 @@ class WarpSim:
         with self._scope():
             mjw.step1(self.m, self.d)
 
-    def step(self, ctrl: torch.Tensor | None = None, substeps: int = 1, after_solve: Callable[[], None] | None = None) -> None:
+    def step(
+        self,
+        ctrl: torch.Tensor | None = None,
+        substeps: int = 1,
+        after_solve: Callable[[], None] | None = None,
+        active: torch.Tensor | None = None,
+    ) -> None:
         """``substeps`` MuJoCo steps of every world at constant control ``ctrl [N, k]`` (the first ``k`` actuators;
         ``None``: keep :attr:`ctrl`).  The control is copied device-side into warp's array; MuJoCo clamps it to
         the actuators' ``ctrlrange`` where they are ``ctrllimited`` (the Jaco's motors are).
 
         ``after_solve`` runs after each substep's ``step2``, before its ``step1``: the contacts (:meth:`contacts`) and
         the contact sensors are then those the substep's constraint solve gave forces to, as the C env reads them
-        (device-side torch work there, e.g. accumulating each world's largest contact force, needs no host sync)."""
+        (device-side torch work there, e.g. accumulating each world's largest contact force, needs no host sync).
+
+        ``active`` (``[N]`` bool) steps only those worlds: MuJoCo Warp steps every world, so the others' integrated
+        state (positions, velocities, activations, warm start, time) is put back afterwards and one more ``step1``
+        recomputes their derived quantities; contacts seen in ``after_solve`` include theirs (mask them there)."""
         if ctrl is not None:
             self.ctrl[:, : ctrl.shape[-1]].copy_(ctrl)
+        saved = None if active is None else [t.clone() for t in self._integrated]
         with self._scope():
             for _ in range(substeps):
                 mjw.step2(self.m, self.d)
                 if after_solve is not None:
                     after_solve()
+                mjw.step1(self.m, self.d)
+            if saved is not None:
+                keep = ~active.to(self.device, torch.bool)
+                for now, before in zip(self._integrated, saved):
+                    now.copy_(torch.where(keep.view(-1, *([1] * (now.dim() - 1))), before, now))
                 mjw.step1(self.m, self.d)
 
     def contacts(self) -> Contacts:
@@ -202,6 +223,7 @@ class WarpSim:
             geom=wp.to_torch(d.contact.geom),
             dist=wp.to_torch(d.contact.dist),
             force=wp.to_torch(self._contact_force).clone(),
+            included=wp.to_torch(d.contact.efc_address)[:, 0] >= 0,
         )
 
     def mass_matrix(self) -> torch.Tensor:

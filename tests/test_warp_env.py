@@ -1,0 +1,252 @@
+"""The trajectory task on MuJoCo Warp (:class:`envs.warp_traj.WarpTrajFollowEnv`) against the MuJoCo C env
+(:class:`envs.traj_env.TrajFollowEnv`), on warp's CPU device.
+
+Skipped without ``mujoco_warp`` (the ``warp`` extra).  Kernels compile at -O0 as in ``tests/test_warp_sim.py`` (same
+scene: the two files share warp's kernel cache).
+
+The oracle is the C env run from the same scene and arm state with the same controller (VICES through
+:func:`rmp_torch.transforms.controlled_env`, a scripted action towards the current via point).  Tolerances: MuJoCo
+Warp is float32, so the states drift apart by float32 rounding amplified by the closed loop; over 60 agent steps
+(300 ticks) that was measured at 7e-6 rad in ``q``, 2e-6 m in the end effector, 4e-5 N·m in the bias and 1e-6
+relative in the episode's reward.  The tests allow 10x those (1e-4 rad, 2e-5 m, 1e-3 N·m relative to the bias'
+largest entry, 1e-5 relative), and ask for the same ticks of every discrete event (reaches, collisions, joint-limit
+events, terminations): none of them fell within float32 noise of its threshold in these scenes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("mujoco_warp")
+wp = pytest.importorskip("warp")
+wp.config.optimization_level = 0
+wp.config.enable_backward = False
+
+from torchrl.envs.utils import check_env_specs  # noqa: E402
+
+from envs.traj import N_VIA  # noqa: E402
+from envs.traj_env import TrajFollowEnv  # noqa: E402
+from envs.warp_traj import WarpTrajFollowEnv  # noqa: E402
+from rmp_torch.controllers import POSITION_SCALE  # noqa: E402
+from rmp_torch.schema import COLLISION_KINDS  # noqa: E402
+from rmp_torch.transforms import controlled_env  # noqa: E402
+
+N = 4
+DEVICE = "cpu"
+
+
+@pytest.fixture(scope="module")
+def warp_env() -> WarpTrajFollowEnv:
+    """One env of 4 worlds with evaluation spheres for the whole module (its kernels compile once)."""
+    return WarpTrajFollowEnv(N, device=DEVICE, seed=3, eval_obstacles=True)
+
+
+def toward_current_via_point(td):
+    """A scripted VICES action: the goal 1 position-scale step towards the current via point, top stiffness."""
+    obs = td["observation"].double()
+    via = obs[:, 13 : 13 + 3 * N_VIA].reshape(-1, N_VIA, 3)
+    current = obs[:, 13 + 3 * N_VIA : 13 + 4 * N_VIA].sum(1).long().clamp(max=N_VIA - 1)
+    target = via[torch.arange(len(obs)), current]
+    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype)
+    action[:, :3] = ((target - td["robot", "ee_position"].double()) / POSITION_SCALE).clamp(-1, 1)
+    action[:, 6:] = 1.0
+    td["action"] = action
+    return td
+
+
+def synced_pair(warp_env: WarpTrajFollowEnv, seed: int, edit=None, controller: str = "vices"):
+    """A C env of the same task reset with ``seed``, ``edit(c_env)`` applied to it (a hand-made scene), and the warp env
+    put in the same scene and arm state; both wrapped in ``controller`` at the agent rate, with their first tensordicts."""
+    c_env = TrajFollowEnv(N, seed=seed, eval_obstacles=True, dtype=torch.float64)
+    c_agent, w_agent = controlled_env(c_env, controller, ticks=5), controlled_env(warp_env, controller, ticks=5)
+    td_c = c_agent.reset()
+    if edit is not None:
+        edit(c_env)
+        td_c = c_env.current_state().update({("controller", "clipped_fraction"): td_c["controller", "clipped_fraction"]})
+    td_w = w_agent.reset()
+    ids = torch.arange(N)
+    warp_env.set_via_points(ids, torch.as_tensor(c_env.via_points), current=0)
+    warp_env.visited[:] = torch.as_tensor(c_env.visited)
+    warp_env.current[:] = torch.as_tensor(c_env.current)
+    warp_env.set_spheres(ids, torch.as_tensor(c_env.sphere_centers), torch.as_tensor(c_env.sphere_mask))
+    warp_env.set_arm_state(ids, torch.as_tensor(c_env.arm.q), torch.as_tensor(c_env.arm.qd))
+    td_w = warp_env.current_state().update({("controller", "clipped_fraction"): td_w["controller", "clipped_fraction"]})
+    return c_env, c_agent, td_c, w_agent, td_w
+
+
+def until_first_done(rollout) -> torch.Tensor:
+    """``[N, T]`` bool: the agent steps up to and including each env's first end of episode."""
+    done = rollout["next", "done"].squeeze(-1)
+    first = torch.where(done.any(1), done.float().argmax(1), done.shape[1] - 1)
+    return torch.arange(done.shape[1])[None] <= first[:, None]
+
+
+def test_specs_are_the_c_envs(warp_env: WarpTrajFollowEnv) -> None:
+    c_env = TrajFollowEnv(N, seed=0, eval_obstacles=True)
+    assert warp_env.observation_spec == c_env.observation_spec
+    assert warp_env.action_spec == c_env.action_spec
+    assert warp_env.reward_spec == c_env.reward_spec and warp_env.done_spec == c_env.done_spec
+    check_env_specs(warp_env, seed=0)
+
+
+def test_trajectories_rewards_and_reaches_match_mujoco_c(warp_env: WarpTrajFollowEnv) -> None:
+    _, c_agent, td_c, w_agent, td_w = synced_pair(warp_env, seed=3)
+    rc = c_agent.rollout(60, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_c)
+    rw = w_agent.rollout(60, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_w)
+    valid = until_first_done(rc)  # after an end the two envs draw different scenes
+
+    def diff(key) -> float:
+        return (rc["next", key].double()[valid] - rw["next", key].double()[valid]).abs().max().item()
+
+    assert diff(("robot", "q")) < 1e-4
+    assert diff(("robot", "ee_position")) < 2e-5
+    assert diff(("robot", "bias")) < 1e-3 * rc["next", "robot", "bias"].abs().max().item()
+    assert diff(("robot", "mass_matrix")) < 1e-4
+    assert diff("observation") < 1e-3
+    reward_c = (rc["next", "reward"].squeeze(-1) * valid).sum(1)
+    reward_w = (rw["next", "reward"].squeeze(-1).double() * valid).sum(1)
+    torch.testing.assert_close(reward_w, reward_c, rtol=1e-5, atol=1e-3)
+    reaches_c = (rc["next", "reward"].squeeze(-1) >= 50.0) & valid  # a reach pays 100 in a tick, the dense term < 30
+    reaches_w = (rw["next", "reward"].squeeze(-1) >= 50.0) & valid
+    assert reaches_c.sum() >= 8 and torch.equal(reaches_c, reaches_w)
+    assert torch.equal(rc["next", "terminated"].squeeze(-1) & valid, rw["next", "terminated"].squeeze(-1) & valid)
+    assert (rc["next", "terminated"].squeeze(-1) & valid).any()  # a completed episode is among them
+
+
+def _sphere_in_the_way(c_env: TrajFollowEnv) -> None:
+    """Sphere 0 of every env halfway between the end effector and the first via point (spheres 1 parked)."""
+    centers = c_env.sphere_centers.copy()
+    centers[:, 0] = (c_env.arm.ee_position + c_env.via_points[:, 0]) / 2
+    mask = np.zeros_like(c_env.sphere_mask)
+    mask[:, 0] = 1.0
+    c_env.set_spheres(np.arange(N), centers, mask)
+
+
+def _via_point_under_the_floor(c_env: TrajFollowEnv) -> None:
+    """The first via point 10 cm under the floor below the end effector: the hand is driven into the floor."""
+    via = c_env.via_points.copy()
+    via[:, 0] = c_env.arm.ee_position * [1.0, 1.0, 0.0] - [0.0, 0.0, 0.1]
+    c_env.set_via_points(np.arange(N), via)
+    c_env.set_spheres(np.arange(N), c_env.sphere_centers, np.zeros_like(c_env.sphere_mask))
+
+
+@pytest.mark.parametrize(("edit", "kind"), [(_sphere_in_the_way, "obstacle"), (_via_point_under_the_floor, "environment")])
+def test_collisions_match_mujoco_c(warp_env: WarpTrajFollowEnv, edit, kind: str) -> None:
+    """The same collision tick, geom pair, kind, count, penalty and termination; forces within 5 % (the onset's
+    penetration is a few float32 roundings deep, its force follows the penetration)."""
+    _, c_agent, td_c, w_agent, td_w = synced_pair(warp_env, seed=5, edit=edit)
+    rc = c_agent.rollout(30, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_c)
+    rw = w_agent.rollout(30, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_w)
+    valid = until_first_done(rc)
+    hit = rc["next", "safety", "collision"].squeeze(-1) & valid
+    assert hit.any(1).all(), "every env of the C run must collide"
+    assert torch.equal(hit, rw["next", "safety", "collision"].squeeze(-1) & valid)
+    for key in ("collision_geoms", "collision_kind", "collision_count", "first_collision_geoms", "collision_kind_counts"):
+        assert torch.equal(rc["next", "safety", key][valid], rw["next", "safety", key][valid]), key
+    kinds = rc["next", "safety", "collision_kind"].squeeze(-1)[hit]
+    assert (kinds == COLLISION_KINDS.index(kind)).all()
+    assert torch.equal(rc["next", "terminated"][valid], rw["next", "terminated"][valid])
+    torch.testing.assert_close(rw["next", "reward"].double()[valid], rc["next", "reward"][valid], rtol=1e-4, atol=1e-2)
+    force_c, force_w = rc["next", "safety", "max_collision_force"][valid], rw["next", "safety", "max_collision_force"].double()[valid]
+    torch.testing.assert_close(force_w, force_c, rtol=0.05, atol=0.5)
+
+
+def test_joint_limit_events_match_mujoco_c(warp_env: WarpTrajFollowEnv) -> None:
+    """A limited joint set 5 cm inside its margin: an event at the first tick in both, with its penalty."""
+    c_env = TrajFollowEnv(N, seed=1, dtype=torch.float64)
+    c_env.reset()
+    joint = int(np.flatnonzero(c_env.robot.limited)[0])
+    q = c_env.arm.q.copy()
+    q[:, joint] = c_env.robot.joint_upper[joint] - 0.05
+    for i, d in enumerate(c_env.datas):
+        d.qpos[c_env._q0 : c_env._q0 + c_env.robot.dof] = q[i]
+    c_env.refresh()
+    warp_env.reset()
+    warp_env.set_via_points(torch.arange(N), torch.as_tensor(c_env.via_points))
+    warp_env.set_arm_state(torch.arange(N), torch.as_tensor(q), torch.zeros(N, c_env.robot.dof))
+    bias_c = c_env.current_state()["robot", "bias"]
+    out_c = c_env.step(c_env.current_state().set("action", bias_c))["next"]
+    out_w = warp_env.step(warp_env.current_state().set("action", bias_c.float()))["next"]
+    for td in (out_c, out_w):
+        assert td["safety", "joint_limit"].all() and (td["safety", "joint_limit_count"] == 1).all() and td["terminated"].all()
+    torch.testing.assert_close(out_w["reward"].double(), out_c["reward"], rtol=1e-5, atol=1e-3)
+    assert (out_c["reward"] < -49.0).all()
+
+
+def test_partial_reset_leaves_the_other_worlds_alone(warp_env: WarpTrajFollowEnv) -> None:
+    env = warp_env
+    env.set_seed(11)
+    td = env.reset()
+    for _ in range(3):
+        td = env.step(td.set("action", td["robot", "bias"].clone()))["next"]
+    before = env.current_state()
+    via_before = env.via_points.clone()
+    reset = torch.tensor([True, False, True, False])[:, None]
+    after = env.reset(before.clone().set("_reset", reset))
+    keep, fresh = ~reset[:, 0], reset[:, 0]
+    assert torch.equal(after["robot", "q"][keep], before["robot", "q"][keep])
+    assert torch.equal(env.via_points[keep], via_before[keep])
+    home = torch.as_tensor(env.robot.home, dtype=torch.float32)
+    assert ((after["robot", "q"][fresh] - home).abs() <= env.reset_noise + 1e-6).all()
+    assert (after["robot", "qd"][fresh] == 0).all() and (env.ticks[fresh] == 0).all() and (env.ticks[keep] == 3).all()
+    assert not torch.equal(env.via_points[fresh], via_before[fresh])
+    assert (after["observation"][fresh, 25:29] == 0).all()
+
+
+def test_scenes_meet_the_sampling_constraints_and_follow_the_seed(warp_env: WarpTrajFollowEnv) -> None:
+    env, host = warp_env, warp_env.host
+    scenes = []
+    for seed in (7, 7, 8):
+        env.set_seed(seed)
+        env.reset()
+        scenes.append((env.via_points.clone(), env.sphere_centers.clone()))
+    assert torch.equal(scenes[0][0], scenes[1][0]) and torch.equal(scenes[0][1], scenes[1][1])
+    assert not torch.equal(scenes[0][0], scenes[2][0])
+    via, spheres = scenes[0]
+    local = (via - env.base_position) @ env.base_rotation
+    assert (local >= torch.as_tensor(host.via_low, dtype=torch.float32) - 1e-6).all()
+    assert (local <= torch.as_tensor(host.via_high, dtype=torch.float32) + 1e-6).all()
+    previous = torch.cat([env._home_ee.expand(N, 1, 3), via[:, :-1]], dim=1)
+    assert ((via - previous).norm(dim=-1) >= host.min_via_separation - 1e-6).all()
+    radius = float(host._sphere_radius[0])
+    gaps = (spheres[:, :, None] - via[:, None]).norm(dim=-1)
+    assert (gaps >= radius + host.reach_threshold + host.obstacle_margin - 1e-6).all()
+    assert ((spheres[:, 0] - spheres[:, 1]).norm(dim=-1) >= 2 * radius - 1e-6).all()
+
+
+def test_a_diverged_world_is_flagged_reset_and_finite(warp_env: WarpTrajFollowEnv) -> None:
+    env = warp_env
+    td = env.reset()
+    qd = td["robot", "qd"].clone()
+    qd[0, 1] = 5e3  # faster than max_joint_speed: treated as diverged
+    env.set_arm_state(torch.arange(N), td["robot", "q"], qd)
+    out = env.step(env.current_state().set("action", td["robot", "bias"].clone()))["next"]
+    assert out["safety", "diverged"][:, 0].tolist() == [True, False, False, False]
+    assert out["terminated"][0] and out["reward"][0, 0] == 0.0 and not out["terminated"][1:].any()
+    assert all(torch.isfinite(v).all() for v in out.values(True, True) if v.is_floating_point())
+    assert (out["robot", "qd"][0] == 0).all()  # the fresh state's
+
+
+def test_the_rmp_vices_transform_runs_over_it_and_agrees_with_c(warp_env: WarpTrajFollowEnv) -> None:
+    """RMP-VICES, unchanged, over both envs from the same scene and state (its spheres live): the same arm motion."""
+    _, c_agent, td_c, w_agent, td_w = synced_pair(warp_env, seed=2, controller="rmp_vices")
+    rc = c_agent.rollout(8, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_c)
+    rw = w_agent.rollout(8, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_w)
+    valid = until_first_done(rc)
+    assert (rc["next", "robot", "q"][:, -1] - rc["robot", "q"][:, 0]).abs().max() > 0.05  # the arm moved
+    torch.testing.assert_close(rw["next", "robot", "q"].double()[valid], rc["next", "robot", "q"][valid], rtol=0, atol=1e-4)
+    assert all(torch.isfinite(v).all() for v in rw.values(True, True) if v.is_floating_point())
+
+
+def test_bad_input_is_an_error_naming_it(warp_env: WarpTrajFollowEnv) -> None:
+    td = warp_env.reset()
+    with pytest.raises(ValueError, match="'action'.*NaN"):
+        warp_env.step(td.clone().set("action", torch.full((N, 7), float("nan"))))
+    with pytest.raises(ValueError, match="'action'.*shape"):
+        warp_env.step(td.clone().set("action", torch.zeros(N, 6)))
+    with pytest.raises(TypeError, match="'action'"):
+        warp_env.step(td.clone().set("action", torch.zeros(N, 7, dtype=torch.int64)))
+    with pytest.raises(ValueError, match="'scene'.*moving"):
+        WarpTrajFollowEnv(1, device=DEVICE, scene={"spheres": 1, "motion": "constant", "speed": 0.1})
