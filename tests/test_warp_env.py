@@ -250,3 +250,49 @@ def test_bad_input_is_an_error_naming_it(warp_env: WarpTrajFollowEnv) -> None:
         warp_env.step(td.clone().set("action", torch.zeros(N, 7, dtype=torch.int64)))
     with pytest.raises(ValueError, match="'scene'.*moving"):
         WarpTrajFollowEnv(1, device=DEVICE, scene={"spheres": 1, "motion": "constant", "speed": 0.1})
+
+
+def test_the_trainer_trains_on_it_and_resumes_exactly(tmp_path) -> None:
+    """``env.backend=warp``: a tiny PPO run on the warp env, and the same run killed after batch 3 and resumed, log the
+    same seed-determined scalars (the env is rebuilt from the segment's seed at every checkpoint segment)."""
+    from trainers.config import compose_config
+    from trainers.environment import make_env
+    from trainers.logs import read_scalar
+    from trainers.ppo import PPOTrainer
+
+    tiny = [
+        "env.backend=warp",
+        "env.sim_device=cpu",
+        "env.compile_tree=false",
+        "env.num_envs=2",
+        "env.episode_steps=6",
+        "env.ticks=2",
+        "collector.frames_per_batch=8",
+        "collector.batches=4",
+        "loss.mini_batch_size=4",
+        "loss.ppo_epochs=2",
+        "checkpoint.every=2",
+        "logger.progress=false",
+    ]
+    straight = PPOTrainer(compose_config("train", [*tiny, f"run_dir={tmp_path / 'a'}"]))
+    from envs.warp_traj import WarpTrajFollowEnv
+
+    state = straight.train()
+    assert (state.batch, state.frames) == (4, 32)
+
+    class Killed(Exception):
+        pass
+
+    def kill(batch: int, metrics: dict) -> None:
+        if batch == 3:
+            raise Killed
+
+    with pytest.raises(Killed):
+        PPOTrainer(compose_config("train", [*tiny, f"run_dir={tmp_path / 'b'}"])).train(on_batch=kill)
+    PPOTrainer(compose_config("train", [*tiny, f"run_dir={tmp_path / 'b'}"])).train()
+    for name in ("step_reward", "episodes", "loss_objective", "loss_critic"):
+        (steps_a, values_a), (steps_b, values_b) = (read_scalar(tmp_path / run, f"train/{name}") for run in ("a", "b"))
+        np.testing.assert_array_equal(steps_a, [8, 16, 24, 32])
+        np.testing.assert_array_equal(steps_b, steps_a)
+        np.testing.assert_array_equal(values_b, values_a, err_msg=name)
+    assert isinstance(make_env(straight.cfg, num_envs=1, seed=0, episode_steps=1).base_env, WarpTrajFollowEnv)

@@ -63,6 +63,8 @@ def resolve_workers(cfg: DictConfig, cores: int | None = None) -> int:
     value = cfg.collector.get("workers", 0)
     if value != "auto":
         return int(value)
+    if cfg.env.get("backend", "mujoco") == "warp":  # the worlds are one batch on one device: no worker processes
+        return 0
     cores = available_cores() if cores is None else cores
     num_envs = int(cfg.env.num_envs)
     if cores < 2:
@@ -173,7 +175,7 @@ class WorkerCollector:
         self.actor = actor
         self.backend = str(cfg.collector.get("backend", "local"))
         num_envs = int(cfg.env.num_envs) // workers
-        probe = make_env(cfg, num_envs=1, seed=0, episode_steps=1)  # where the statistics sit in the transforms
+        probe = make_env(cfg, num_envs=1, seed=0, episode_steps=1, backend="mujoco")  # where the statistics sit in the transforms
         self._norm_index = list(probe.transform).index(obs_norm(probe))
         self._rng_index = len(list(probe.transform))  # make_worker_env appends ProcessRNG last
         probe.close()

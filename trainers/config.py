@@ -129,6 +129,14 @@ def validate_train_config(cfg: DictConfig) -> None:
         _positive_int(cfg, key)
     if cfg.checkpoint.every != "auto":
         _positive_int(cfg, "checkpoint.every")
+    backend = cfg.env.get("backend", "mujoco")
+    if backend not in SIM_BACKENDS:
+        raise ConfigError(f"'env.backend' must be one of {list(SIM_BACKENDS)}, got {backend!r}")
+    if backend == "warp":
+        if cfg.task.name not in WARP_TASKS:
+            raise ConfigError(f"'env.backend=warp' runs the tasks {list(WARP_TASKS)}; task {cfg.task.name!r} is on the mujoco backend only")
+        if cfg.collector.get("workers", 0) not in (0, "auto"):
+            raise ConfigError(f"'env.backend=warp' collects in the trainer's process: 'collector.workers' must be 0 or auto, got {cfg.collector.workers!r}")
     if not isinstance(cfg.env.get("compile_tree", False), bool):
         raise ConfigError(f"'env.compile_tree' must be true or false, got {cfg.env.compile_tree!r}")
     num_envs, fpb = cfg.env.num_envs, cfg.collector.frames_per_batch
@@ -349,6 +357,11 @@ def pin_tree_options(cfg: DictConfig) -> DictConfig:
     return pinned
 
 
+#: Simulator backends (``env.backend``) and the tasks each runs.
+SIM_BACKENDS = ("mujoco", "warp")
+WARP_TASKS = ("traj",)
+
+
 #: Config keys added after runs were first saved, with the value every run saved without them was trained with
 #: (the Jaco, collection in the trainer's process, the plain update, CPU).
 LEGACY_RUN_KEYS: dict[str, Any] = {
@@ -359,6 +372,8 @@ LEGACY_RUN_KEYS: dict[str, Any] = {
     "collector.ray_memory_gb": 2.0,
     "loss.compile_update": False,
     "device": "cpu",
+    "env.backend": "mujoco",
+    "env.sim_device": None,
 }
 
 

@@ -63,12 +63,15 @@ def make_env(
     eval_obstacles: bool = False,
     episode_steps: int | None = None,
     scene: SceneSpec | None = None,
+    backend: str | None = None,
 ) -> TransformedEnv:
     """The agent-rate env of ``cfg`` (see the module docstring) with ``num_envs`` simulations seeded by ``seed``.
 
     ``eval_obstacles`` selects the evaluation scenes (random spheres; the paper's: 2 of radius 5 cm); ``episode_steps``
     overrides ``cfg.env.episode_steps`` (agent steps per episode); ``scene`` (:class:`envs.scene_spec.SceneSpec`) sets
-    the obstacle spheres (default: the task's ``env_kwargs``, else :data:`envs.scene_spec.PAPER_SCENE`).
+    the obstacle spheres (default: the task's ``env_kwargs``, else :data:`envs.scene_spec.PAPER_SCENE`); ``backend``
+    overrides ``cfg.env.backend`` (``"mujoco"``: the task's C env; ``"warp"``: its MuJoCo Warp twin on
+    ``cfg.env.sim_device``, else ``cfg.device``; both have the same specs, so a spec-only env may take the C one).
     """
     ticks = int(cfg.env.ticks)
     steps = int(episode_steps if episode_steps is not None else cfg.env.episode_steps)
@@ -76,6 +79,9 @@ def make_env(
     env_kwargs = OmegaConf.to_container(cfg.task.env_kwargs, resolve=True)
     if scene is not None:
         env_kwargs["scene"] = scene
+    if (backend or cfg.env.get("backend", "mujoco")) == "warp":
+        env_class = warp_env_class(cfg.task.env_class)
+        env_kwargs["device"] = cfg.env.get("sim_device", None) or cfg.get("device", "cpu")
     base = env_class(
         num_envs,
         eval_obstacles=eval_obstacles,
@@ -104,6 +110,18 @@ def make_env(
     env.append_transform(RewardSum())
     env.append_transform(StepCounter())
     return env
+
+
+def warp_env_class(env_class: str) -> type:
+    """The MuJoCo Warp twin of C env class ``env_class`` (imported here: the ``warp`` extra is optional)."""
+    try:
+        from envs.warp_traj import WarpTrajFollowEnv
+    except ImportError as err:
+        raise ImportError("'env.backend=warp' needs MuJoCo Warp: pip install -e \".[warp]\"") from err
+    twins = {"TrajFollowEnv": WarpTrajFollowEnv}
+    if env_class not in twins:
+        raise ValueError(f"'env.backend=warp' has no twin of {env_class!r}; it runs {sorted(twins)}")
+    return twins[env_class]
 
 
 def obs_norm(env: TransformedEnv) -> VecNormV2:

@@ -172,7 +172,7 @@ def eval_scene(cfg: DictConfig) -> SceneSpec:
 def load_policy(state: dict) -> tuple[DictConfig, torch.nn.Module]:
     """The training config and the actor (eval mode) of a checkpoint."""
     cfg = upgrade_run_config(OmegaConf.create(state["cfg"]))  # a run saved before pinning: the tree it trained with
-    spec_env = make_env(cfg, num_envs=1, seed=0, episode_steps=1)
+    spec_env = make_env(cfg, num_envs=1, seed=0, episode_steps=1, backend="mujoco")
     actor = build_actor(cfg, spec_env)  # the MLP or the structured actor, as the trainer built it
     spec_env.close()
     actor.load_state_dict(state["actor"])
@@ -180,7 +180,9 @@ def load_policy(state: dict) -> tuple[DictConfig, torch.nn.Module]:
 
 
 def _eval_env(cfg: DictConfig, state: dict, num_envs: int, episode_steps: int, scene: SceneSpec = PAPER_SCENE):
-    env = make_env(cfg, num_envs=num_envs, seed=0, eval_obstacles=True, episode_steps=episode_steps, scene=scene)
+    # the protocol's scenes are the C env's seeded ones whatever simulator a run trained on: every run is evaluated
+    # on the same episodes
+    env = make_env(cfg, num_envs=num_envs, seed=0, eval_obstacles=True, episode_steps=episode_steps, scene=scene, backend="mujoco")
     norm = obs_norm(env)
     if state["obs_norm"] is not None:
         norm.load_state_dict(state["obs_norm"])

@@ -164,7 +164,7 @@ class PPOTrainer:
             torch.set_num_threads(int(cfg.torch_threads))
         torch.manual_seed(int(cfg.seed))  # network init; later draws follow the checkpointed RNG state
         np.random.seed(int(cfg.seed) % 2**32)  # noqa: NPY002 -- for libraries that draw from the global numpy RNG
-        spec_env = make_env(cfg, num_envs=1, seed=0, episode_steps=1)  # specs only
+        spec_env = make_env(cfg, num_envs=1, seed=0, episode_steps=1, backend="mujoco")  # specs only (the backends' agree)
         obs_size = spec_env.observation_spec["observation"].shape[-1]
         self.actor = build_actor(cfg, spec_env).to(self.device)
         self.critic = make_critic(obs_size, cfg.model).to(self.device)
@@ -373,7 +373,10 @@ class PPOTrainer:
         norm = obs_norm(env)
         if self.obs_norm_state is not None:
             norm.load_state_dict(self.obs_norm_state)
-        devices = {} if self.device.type == "cpu" else {"policy_device": self.device, "env_device": "cpu", "storing_device": self.device}
+        env_device = env.device if env.device is not None else torch.device("cpu")
+        devices = {}
+        if self.device != env_device or self.device.type != "cpu":
+            devices = {"policy_device": self.device, "env_device": env_device, "storing_device": self.device}
         collector = Collector(
             env,
             self.actor,
