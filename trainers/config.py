@@ -136,7 +136,10 @@ def validate_train_config(cfg: DictConfig) -> None:
         if cfg.task.name not in WARP_TASKS:
             raise ConfigError(f"'env.backend=warp' runs the tasks {list(WARP_TASKS)}; task {cfg.task.name!r} is on the mujoco backend only")
         if cfg.collector.get("workers", 0) not in (0, "auto"):
-            raise ConfigError(f"'env.backend=warp' collects in the trainer's process: 'collector.workers' must be 0 or auto, got {cfg.collector.workers!r}")
+            raise ConfigError(
+                f"'env.backend=warp' collects in the trainer's process: 'collector.workers' must be 0 or auto, "
+                f"got {cfg.collector.workers!r}"
+            )
     if not isinstance(cfg.env.get("compile_tree", False), bool):
         raise ConfigError(f"'env.compile_tree' must be true or false, got {cfg.env.compile_tree!r}")
     num_envs, fpb = cfg.env.num_envs, cfg.collector.frames_per_batch
