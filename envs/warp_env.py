@@ -112,9 +112,10 @@ class WarpJacoEnv(EnvBase):
     def _setup_task(self) -> None:
         """Task constants and state tensors on :attr:`device` (after the model's index and the shared state)."""
 
-    def _reset_task(self, ids: torch.Tensor) -> None:
+    def _reset_task(self, ids: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
         """Draw the task of worlds ``ids [k]`` with :attr:`generator`: fill rows of :attr:`sphere_centers` /
-        :attr:`sphere_mask` and of the plane tensors; the arm is at its reset posture, not yet forwarded."""
+        :attr:`sphere_mask` and of the plane tensors, and the task objects' entries of their new state ``qpos [k, nq]``
+        / ``qvel [k, nv]`` (edited in place; the arm's entries hold its reset posture, nothing is forwarded yet)."""
 
     def _task_step(self) -> tuple[torch.Tensor, torch.Tensor]:
         """After a tick: ``(reward [N], success [N] bool)``, updating the task's progress (:attr:`ticks` counts this tick)."""
@@ -390,7 +391,7 @@ class WarpJacoEnv(EnvBase):
         qpos[:, self._q] = self._home + (2.0 * noise - 1.0) * self.reset_noise
         qvel = torch.zeros_like(sim.qvel[ids])
         sim.time[ids] = 0.0
-        self._reset_task(ids)
+        self._reset_task(ids, qpos, qvel)
         self._place_spheres(ids)
         sim.set_state(qpos, qvel, ids)
         self.ticks[ids] = 0

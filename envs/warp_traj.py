@@ -124,7 +124,7 @@ class WarpTrajFollowEnv(WarpJacoEnv):
             return torch.zeros(k, 0, 3, dtype=SIM_DTYPE, device=self.device), found
         return torch.stack(centers, dim=1), found
 
-    def _reset_task(self, ids: torch.Tensor) -> None:
+    def _reset_task(self, ids: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
         k = len(ids)
         via = torch.zeros(k, N_VIA, 3, dtype=SIM_DTYPE, device=self.device)
         spheres = torch.zeros(k, self.n_spheres, 3, dtype=SIM_DTYPE, device=self.device)

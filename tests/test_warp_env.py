@@ -26,8 +26,11 @@ wp.config.enable_backward = False
 
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
+from envs import block as block_task  # noqa: E402
+from envs.block_env import BlockEnv  # noqa: E402
 from envs.traj import N_VIA  # noqa: E402
 from envs.traj_env import TrajFollowEnv  # noqa: E402
+from envs.warp_block import WarpBlockEnv  # noqa: E402
 from envs.warp_traj import WarpTrajFollowEnv  # noqa: E402
 from rmp_torch.controllers import POSITION_SCALE  # noqa: E402
 from rmp_torch.schema import COLLISION_KINDS  # noqa: E402
@@ -296,3 +299,67 @@ def test_the_trainer_trains_on_it_and_resumes_exactly(tmp_path) -> None:
         np.testing.assert_array_equal(steps_b, steps_a)
         np.testing.assert_array_equal(values_b, values_a, err_msg=name)
     assert isinstance(make_env(straight.cfg, num_envs=1, seed=0, episode_steps=1).base_env, WarpTrajFollowEnv)
+
+
+# ---- block pushing ---------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def warp_block() -> WarpBlockEnv:
+    return WarpBlockEnv(N, device=DEVICE, seed=4)
+
+
+def toward_the_block(td):
+    """A scripted VICES action: the goal towards the block centre (the hand lands on the block and pushes it)."""
+    obs = td["observation"].double()
+    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype)
+    action[:, :3] = (obs[:, 7:10] / POSITION_SCALE).clamp(-1, 1)
+    action[:, 6:] = 1.0
+    td["action"] = action
+    return td
+
+
+def test_block_specs_and_scenes(warp_block: WarpBlockEnv) -> None:
+    c_env = BlockEnv(N, seed=0)
+    assert warp_block.observation_spec == c_env.observation_spec and warp_block.action_spec == c_env.action_spec
+    check_env_specs(warp_block, seed=0)
+    warp_block.set_seed(9)
+    warp_block.reset()
+    start, goal = warp_block.block_start, warp_block.goal_position
+    x0, x1, y0, y1 = block_task.BLOCK_START_REGION
+    gx0, gx1, gy0, gy1 = block_task.GOAL_REGION
+    assert ((start[:, 0] >= x0) & (start[:, 0] <= x1) & (start[:, 1] >= y0) & (start[:, 1] <= y1)).all()
+    assert ((goal[:, 0] >= gx0) & (goal[:, 0] <= gx1) & (goal[:, 1] >= gy0) & (goal[:, 1] <= gy1)).all()
+    gap = (goal - start).norm(dim=-1)
+    assert ((gap >= block_task.GOAL_DISTANCE[0] - 1e-6) & (gap <= block_task.GOAL_DISTANCE[1] + 1e-6)).all()
+    torch.testing.assert_close(warp_block.block_position, start, rtol=0, atol=1e-5)  # the block rests where it was put
+    with pytest.raises(ValueError, match="'eval_obstacles'"):
+        WarpBlockEnv(1, device=DEVICE, eval_obstacles=True)
+
+
+def test_block_pushing_matches_mujoco_c(warp_block: WarpBlockEnv) -> None:
+    """Until the hand touches the block, the arm moves as in the C env (float32 noise); while it pushes, the block's
+    path, the reward and the (absent) collisions agree within what the contact sets allow.
+
+    MuJoCo Warp's box collision gives the cube on the table other contact points than MuJoCo C's (measured in this
+    scene: C 2–4 table contacts per world, MuJoCo Warp 0–4), and a pushed cube's motion is sensitive to them (C
+    against itself with ``q`` moved by 1e-6 rad already differs by 1e-2 rad after 30 agent steps of pushing).
+    Measured here: the block's displacement within 6 mm of 26–30 cm, the episode rewards within 2 %."""
+    c_env = BlockEnv(N, seed=6, dtype=torch.float64)
+    c_agent, w_agent = controlled_env(c_env, "vices", ticks=5), controlled_env(warp_block, "vices", ticks=5)
+    td_c, td_w = c_agent.reset(), w_agent.reset()
+    ids = torch.arange(N)
+    warp_block.set_task(ids, torch.as_tensor(c_env.block_start), torch.as_tensor(c_env.goal_position))
+    warp_block.set_arm_state(ids, torch.as_tensor(c_env.arm.q), torch.as_tensor(c_env.arm.qd))
+    td_w = warp_block.current_state().update({("controller", "clipped_fraction"): td_w["controller", "clipped_fraction"]})
+    rc = c_agent.rollout(30, toward_the_block, break_when_any_done=False, auto_reset=False, tensordict=td_c)
+    rw = w_agent.rollout(30, toward_the_block, break_when_any_done=False, auto_reset=False, tensordict=td_w)
+    assert not rc["next", "done"].any() and not rw["next", "done"].any()
+    block_c = rc["next", "observation"][..., 10:13] - rc["observation"][:, :1, 10:13]  # goal − block moves with the block
+    block_w = rw["next", "observation"][..., 10:13].double() - rw["observation"][:, :1, 10:13].double()
+    untouched = (block_c.norm(dim=-1) < 1e-4).cumprod(dim=1).bool()  # the agent steps before the block first moves
+    assert untouched[:, 0].all() and not untouched[:, -1].all(), "the hand must push a block"
+    q_c, q_w = rc["next", "robot", "q"], rw["next", "robot", "q"].double()
+    assert (q_c - q_w).abs()[untouched].max() < 1e-4
+    torch.testing.assert_close(block_w[:, -1].norm(dim=-1), block_c[:, -1].norm(dim=-1), rtol=0, atol=0.015)
+    torch.testing.assert_close(rw["next", "reward"].double().sum((1, 2)), rc["next", "reward"].sum((1, 2)), rtol=0.05, atol=1e-3)
+    for key in ("collision", "collision_count"):  # the hand on the block is an allowed contact on both
+        assert not rc["next", "safety", key].any() and not rw["next", "safety", key].any(), key

@@ -362,7 +362,7 @@ def pin_tree_options(cfg: DictConfig) -> DictConfig:
 
 #: Simulator backends (``env.backend``) and the tasks each runs.
 SIM_BACKENDS = ("mujoco", "warp")
-WARP_TASKS = ("traj",)
+WARP_TASKS = ("traj", "block")
 
 
 #: Config keys added after runs were first saved, with the value every run saved without them was trained with
