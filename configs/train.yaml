@@ -35,7 +35,7 @@ env:
                            # benchmarks/control_rate.py (BENCHMARKS.md); VICES's 500 Hz is substeps=1, ticks=25
   backend: mujoco          # the simulator: mujoco (MuJoCo C, N MjData stepped on the CPU) | warp (MuJoCo Warp, the worlds
                            # and the env's events, rewards and resets as batched kernels / torch ops on env.sim_device;
-                           # the .[warp] extra; task traj; collection in the trainer's process, collector.workers 0 or auto)
+                           # the .[warp] extra; training scenes; collection in the trainer's process, collector.workers 0 or auto)
   sim_device: null         # backend=warp: warp's device (cpu, cuda:0, ...); null: the learner's 'device'
   compile_tree: true       # rmp_vices / rmp_vices_metric_action: the env's RMP tree through torch.compile
                            # (RMPVICESTransform(compile_tree=True)): ~1.4x the eager collection rate at 64 envs,

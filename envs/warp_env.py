@@ -126,6 +126,10 @@ class WarpJacoEnv(EnvBase):
         """The agent's observation ``[N, D]`` of the current state."""
         return torch.zeros(self.num_envs, self.observation_size, dtype=SIM_DTYPE, device=self.device)
 
+    def _update_planes(self) -> None:
+        """Moving planes (a door panel): rewrite :attr:`plane_points` / :attr:`plane_normals` and their rates from the
+        current state; called before every output (the default: static planes)."""
+
     # ---- model bookkeeping ----------------------------------------------------------------------
     def _index(self) -> None:
         host, dev, model = self.host, self.device, self.model
@@ -172,7 +176,7 @@ class WarpJacoEnv(EnvBase):
         self.plane_points = torch.as_tensor(host.plane_points[0], dtype=SIM_DTYPE, device=dev).expand(n, p, 3).clone()
         self.plane_normals = torch.as_tensor(host.plane_normals[0], dtype=SIM_DTYPE, device=dev).expand(n, p, 3).clone()
         self.plane_mask = torch.as_tensor(host.plane_mask[0], dtype=SIM_DTYPE, device=dev).expand(n, p).clone()
-        self.plane_hand_contact = zeros(p)
+        self.plane_hand_contact = torch.as_tensor(host.plane_hand_contact[0], dtype=SIM_DTYPE, device=dev).expand(n, p).clone()
         self.plane_velocities, self.plane_angular_velocities = zeros(p, 3), zeros(p, 3)
         # episode and safety bookkeeping (per tick: collision, its force, pair and kind; per episode: the rest)
         self.ticks = zeros(dtype=torch.int64)
@@ -406,6 +410,7 @@ class WarpJacoEnv(EnvBase):
     def _outputs(self, with_reward: bool) -> TensorDictBase:
         """The output TensorDict (:mod:`envs.layout`'s keys): one fresh tensor per dtype, split into keyed views."""
         n, sim = self.num_envs, self.sim
+        self._update_planes()
         dropped = ~self.collision
         pieces = {
             "observation": self._observation(),

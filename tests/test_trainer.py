@@ -104,7 +104,6 @@ def test_defaults_are_the_paper_and_the_recipe():
         (["env.num_envs=0"], "env.num_envs"),
         (["env.compile_tree=3"], "env.compile_tree"),
         (["env.backend=bullet"], "env.backend"),
-        (["env.backend=warp", "task=door"], "env.backend"),  # the door is on the C backend only
         (["env.backend=warp", "collector.workers=2"], "env.backend"),  # warp collects in the trainer's process
         (["optim.lr=0"], "optim.lr"),
         (["loss.gamma=1.5"], "loss.gamma"),

@@ -15,6 +15,8 @@ events, terminations): none of them fell within float32 noise of its threshold i
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -28,9 +30,11 @@ from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 from envs import block as block_task  # noqa: E402
 from envs.block_env import BlockEnv  # noqa: E402
+from envs.door_env import DoorEnv  # noqa: E402
 from envs.traj import N_VIA  # noqa: E402
 from envs.traj_env import TrajFollowEnv  # noqa: E402
 from envs.warp_block import WarpBlockEnv  # noqa: E402
+from envs.warp_door import WarpDoorEnv  # noqa: E402
 from envs.warp_traj import WarpTrajFollowEnv  # noqa: E402
 from rmp_torch.controllers import POSITION_SCALE  # noqa: E402
 from rmp_torch.schema import COLLISION_KINDS  # noqa: E402
@@ -363,3 +367,72 @@ def test_block_pushing_matches_mujoco_c(warp_block: WarpBlockEnv) -> None:
     torch.testing.assert_close(rw["next", "reward"].double().sum((1, 2)), rc["next", "reward"].sum((1, 2)), rtol=0.05, atol=1e-3)
     for key in ("collision", "collision_count"):  # the hand on the block is an allowed contact on both
         assert not rc["next", "safety", key].any() and not rw["next", "safety", key].any(), key
+
+
+# ---- door opening ----------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def warp_door() -> WarpDoorEnv:
+    return WarpDoorEnv(N, device=DEVICE, seed=4)
+
+
+def toward_the_handle(td):
+    """A scripted VICES action: the goal towards the handle (observation 13–16)."""
+    obs = td["observation"].double()
+    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype)
+    action[:, :3] = ((obs[:, 13:16] - obs[:, 0:3]) / POSITION_SCALE).clamp(-1, 1)
+    action[:, 6:] = 1.0
+    td["action"] = action
+    return td
+
+
+def test_door_specs(warp_door: WarpDoorEnv) -> None:
+    c_env = DoorEnv(N, seed=0)
+    assert warp_door.observation_spec == c_env.observation_spec and warp_door.action_spec == c_env.action_spec
+    check_env_specs(warp_door, seed=0)
+    with pytest.raises(ValueError, match="'eval_obstacles'"):
+        WarpDoorEnv(1, device=DEVICE, eval_obstacles=True)
+
+
+def test_door_reaching_matches_mujoco_c(warp_door: WarpDoorEnv) -> None:
+    """The hand driven at the handle: the same arm motion, rewards, planes and events as the C env until the door moves."""
+    c_env = DoorEnv(N, seed=6, dtype=torch.float64)
+    c_agent, w_agent = controlled_env(c_env, "vices", ticks=5), controlled_env(warp_door, "vices", ticks=5)
+    td_c, td_w = c_agent.reset(), w_agent.reset()
+    warp_door.set_arm_state(torch.arange(N), torch.as_tensor(c_env.arm.q), torch.as_tensor(c_env.arm.qd))
+    td_w = warp_door.current_state().update({("controller", "clipped_fraction"): td_w["controller", "clipped_fraction"]})
+    rc = c_agent.rollout(20, toward_the_handle, break_when_any_done=False, auto_reset=False, tensordict=td_c)
+    rw = w_agent.rollout(20, toward_the_handle, break_when_any_done=False, auto_reset=False, tensordict=td_w)
+    closed = (rc["next", "observation"][..., 16].abs() < 1e-5).cumprod(dim=1).bool() & until_first_done(rc)
+    assert closed[:, :10].all()
+    assert ((rc["next", "observation"][:, 9, 0:3] - rc["observation"][:, 0, 0:3]).norm(dim=-1) > 0.05).all()  # the hand moved
+    for key, tolerance in ((("robot", "q"), 1e-4), ("observation", 1e-3), ("obstacles", 1e-4)):
+        for leaf in [key] if key != "obstacles" else [("obstacles", k) for k in ("plane_points", "plane_normals", "plane_hand_contact")]:
+            assert (rc["next", leaf].double()[closed] - rw["next", leaf].double()[closed]).abs().max() < tolerance, leaf
+    torch.testing.assert_close(rw["next", "reward"].double()[closed], rc["next", "reward"][closed], rtol=1e-4, atol=1e-4)
+    for key in ("collision", "collision_count", "collision_geoms", "joint_limit"):
+        assert torch.equal(rc["next", "safety", key][closed], rw["next", "safety", key][closed]), key
+
+
+@pytest.mark.parametrize("angle, velocity", [(0.6, 0.4), (1.2, 0.0)])
+def test_an_opened_door_turns_the_plane_and_pays_as_on_c(warp_door: WarpDoorEnv, angle: float, velocity: float) -> None:
+    """The hinge put at ``angle`` / ``velocity`` by hand in both envs: the panel plane's normal and angular velocity,
+    the progress and speed terms and (open and still) the success bonus and termination after one tick agree."""
+    c_env = DoorEnv(N, seed=2, dtype=torch.float64)
+    c_env.reset()
+    for d in c_env.datas:
+        d.qpos[c_env._hinge_qpos], d.qvel[c_env._hinge_dof] = angle, velocity
+    c_env.refresh()
+    warp_door.reset()
+    ids = torch.arange(N)
+    warp_door.set_arm_state(ids, torch.as_tensor(c_env.arm.q), torch.as_tensor(c_env.arm.qd))
+    warp_door.set_hinge(ids, torch.full((N,), angle), torch.full((N,), velocity))
+    out_c = c_env.step(c_env.current_state().set("action", c_env.current_state()["robot", "bias"]))["next"]
+    state_w = warp_door.current_state()
+    out_w = warp_door.step(state_w.set("action", state_w["robot", "bias"]))["next"]
+    for leaf in ("plane_normals", "plane_angular_velocities", "plane_hand_contact"):
+        torch.testing.assert_close(out_w["obstacles", leaf].double(), out_c["obstacles", leaf], rtol=0, atol=1e-4)
+    assert (out_c["obstacles", "plane_normals"][:, 1, 0] - (-math.cos(angle))).abs().max() < 0.02  # it turned
+    torch.testing.assert_close(out_w["reward"].double(), out_c["reward"], rtol=1e-4, atol=1e-3)
+    assert torch.equal(out_w["terminated"], out_c["terminated"])
+    bonus = out_c["reward"][:, 0] > c_env.reward_config.success / 2  # the success bonus was paid
+    assert bonus.any() == (velocity == 0.0) and torch.equal(bonus, out_c["terminated"][:, 0] & ~out_c["safety", "collision"][:, 0])

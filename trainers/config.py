@@ -133,8 +133,6 @@ def validate_train_config(cfg: DictConfig) -> None:
     if backend not in SIM_BACKENDS:
         raise ConfigError(f"'env.backend' must be one of {list(SIM_BACKENDS)}, got {backend!r}")
     if backend == "warp":
-        if cfg.task.name not in WARP_TASKS:
-            raise ConfigError(f"'env.backend=warp' runs the tasks {list(WARP_TASKS)}; task {cfg.task.name!r} is on the mujoco backend only")
         if cfg.collector.get("workers", 0) not in (0, "auto"):
             raise ConfigError(
                 f"'env.backend=warp' collects in the trainer's process: 'collector.workers' must be 0 or auto, "
@@ -360,9 +358,8 @@ def pin_tree_options(cfg: DictConfig) -> DictConfig:
     return pinned
 
 
-#: Simulator backends (``env.backend``) and the tasks each runs.
+#: Simulator backends (``env.backend``): MuJoCo C (``envs``' task envs) and MuJoCo Warp (their ``envs.warp_*`` twins).
 SIM_BACKENDS = ("mujoco", "warp")
-WARP_TASKS = ("traj", "block")
 
 
 #: Config keys added after runs were first saved, with the value every run saved without them was trained with

@@ -116,10 +116,11 @@ def warp_env_class(env_class: str) -> type:
     """The MuJoCo Warp twin of C env class ``env_class`` (imported here: the ``warp`` extra is optional)."""
     try:
         from envs.warp_block import WarpBlockEnv
+        from envs.warp_door import WarpDoorEnv
         from envs.warp_traj import WarpTrajFollowEnv
     except ImportError as err:
         raise ImportError("'env.backend=warp' needs MuJoCo Warp: pip install -e \".[warp]\"") from err
-    twins = {"TrajFollowEnv": WarpTrajFollowEnv, "BlockEnv": WarpBlockEnv}
+    twins = {"TrajFollowEnv": WarpTrajFollowEnv, "DoorEnv": WarpDoorEnv, "BlockEnv": WarpBlockEnv}
     if env_class not in twins:
         raise ValueError(f"'env.backend=warp' has no twin of {env_class!r}; it runs {sorted(twins)}")
     return twins[env_class]
