@@ -271,7 +271,9 @@ def test_structured_actor_with_neutral_metric_reproduces_rmp_vices() -> None:
     assert torch.equal(metric, torch.zeros_like(metric))
     s = {k: state["robot", k] for k in ("q", "qd", "ee_position", "ee_rotation")}
     qdd = fixed.tree(state["robot", "q"], state["robot", "qd"], tree_context(state, fixed.command_from_action(vices, s))).qdd
-    torch.testing.assert_close(out["loc"], qdd, rtol=0, atol=0)
+    # the learned-metric tree multiplies by its neutral metric (exactly 1) where the fixed tree does not, so BLAS may
+    # group the float64 products differently: bit-equal on some CPUs, 4e-13 apart (5e-13 relative) on others
+    torch.testing.assert_close(out["loc"], qdd, rtol=1e-11, atol=1e-11)
     assert torch.equal(out["action"], out["loc"])  # the deterministic policy is the tree's q̈
 
 
