@@ -1,7 +1,7 @@
 """The whole loop on one device: the trajectory task on MuJoCo Warp (:class:`envs.warp_traj.WarpTrajFollowEnv`, its
 evaluation scenes with 2 spheres) under raw torques, VICES and RMP-VICES, and PPO training on it.
 
-    python benchmarks/gpu.py [--quick] [--device cuda:0] [--worlds 1024 4096 16384 65536] [--ticks 40]
+    python benchmarks/gpu.py [--quick] [--device cuda:0] [--worlds 1024 4096 16384 65536] [--ticks 40] [--cuda-graph]
 
 For each world count ``N``:
 
@@ -134,6 +134,7 @@ def main() -> None:
     parser.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096, 16384, 65536])
     parser.add_argument("--ticks", type=int, default=40, help="timed control ticks per N and controller")
     parser.add_argument("--eager", action="store_true", help="RMP-VICES's tree eager (default: compiled)")
+    parser.add_argument("--cuda-graph", action="store_true", help="replay each tick's simulation as a CUDA graph (CUDA only)")
     parser.add_argument("--ppo-envs", type=int, default=4096)
     parser.add_argument("--ppo-batches", type=int, default=4)
     parser.add_argument("--no-ppo", action="store_true")
@@ -144,11 +145,12 @@ def main() -> None:
         args.worlds, args.ticks, args.ppo_envs, args.ppo_batches, steps_per_env = [4, 16], 5, 8, 3, 8
         args.eager = True  # compiling the tree for two sizes would dominate a CPU correctness run
     wp.config.quiet = True
-    result: dict[str, object] = {"device": device, "dtype": "float32", "cpu": platform.processor() or platform.machine()}
+    result: dict[str, object] = {"device": device, "dtype": "float32", "cuda_graph": args.cuda_graph}
+    result["cpu"] = platform.processor() or platform.machine()
     if device.startswith("cuda"):
         result["device"] = f"{device} ({torch.cuda.get_device_name(torch.device(device))})"
     for n in args.worlds:
-        env = WarpTrajFollowEnv(n, device=device, seed=0, eval_obstacles=True, check_actions=False)
+        env = WarpTrajFollowEnv(n, device=device, seed=0, eval_obstacles=True, check_actions=False, cuda_graph=args.cuda_graph)
         result.setdefault("bytes_per_world", round(bytes_per_world(env.sim)))
         times = {"raw": time_raw(env, args.ticks)}
         times["vices"] = time_controller(env, "vices", args.ticks, compile_tree=False)

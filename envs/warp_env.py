@@ -21,6 +21,13 @@ pattern give the same rollouts on warp's CPU device; on CUDA, MuJoCo Warp's cont
 contact order (and, through the solver's float32 sums, the last bits of a contact-rich step) may vary between runs.
 Unlike the C env, a world's scenes depend on the whole batch's reset history, not on its own index alone.
 
+CUDA graphs (``cuda_graph=True``, off by default): a tick's simulation is ``substeps`` × (``step2``, the contact
+bookkeeping, ``step1``), a few hundred kernel launches with no host sync, so it is captured once with
+``torch.cuda.graph`` and replayed; the torques are copied into the simulator's ``ctrl`` before each replay, and the
+bookkeeping writes its persistent tensors in place.  What breaks a capture: a host sync inside the tick (there is
+none; the divergence test and resets run after it), an allocation outside torch's graph pool (MuJoCo Warp's step
+allocates nothing), and partial steps (their save-and-restore is left eager).  It has not yet run on a GPU.
+
 Partial steps (``"_step"``, which the agent-rate transform uses once an episode ends inside an agent step) step every
 world and put the others' state back (:meth:`envs.warp_sim.WarpSim.step`).  Not on this backend (a clear error says
 so): moving obstacle spheres (``scene.motion``).
@@ -58,6 +65,9 @@ class WarpJacoEnv(EnvBase):
         nconmax, njmax: contacts and constraint rows allocated per world (:class:`envs.warp_sim.WarpSim`).
         check_actions: test every action for NaN / inf torques (one host sync per tick) and raise naming ``'action'``;
             off, a non-finite torque makes its world diverge, which the env detects, flags and resets.
+        cuda_graph: on a CUDA device, replay a CUDA graph of the tick's simulation (the substeps' MuJoCo Warp kernels
+            and the contact bookkeeping between them), captured with ``torch.cuda.graph`` at the second full tick;
+            partial steps run eagerly.  Off by default: not yet measured on a GPU (module docstring).
         **task_kwargs: the C env's arguments (:attr:`host_class`: substeps, max_ticks, penalties, robot, scene, task
             options, …); ``device`` and ``dtype`` are this env's.
     """
@@ -75,6 +85,7 @@ class WarpJacoEnv(EnvBase):
         nconmax: int = DEFAULT_NCONMAX,
         njmax: int = DEFAULT_NJMAX,
         check_actions: bool = True,
+        cuda_graph: bool = False,
         **task_kwargs,
     ) -> None:
         if num_envs < 1:
@@ -91,6 +102,9 @@ class WarpJacoEnv(EnvBase):
         # kept out of nn.Module's registry: the host env is a source of constants, not a part of this env's state
         self.__dict__["host"], self.sim = host, sim
         self.num_envs, self.float_dtype, self.check_actions = num_envs, dtype, check_actions
+        self.cuda_graph = bool(cuda_graph) and sim.device.type == "cuda"
+        self._tick_graph: torch.cuda.CUDAGraph | None = None
+        self._eager_ticks = 0
         self.model, self.robot = host.model, host.robot
         for name in ("substeps", "max_ticks", "ticks_per_agent_step", "collision_penalty", "joint_limit_penalty"):
             setattr(self, name, getattr(host, name))
@@ -259,7 +273,7 @@ class WarpJacoEnv(EnvBase):
         self.collision_force.zero_()
         self.collision_geoms.fill_(NO_COLLISION)
         self.collision_kind.fill_(NO_COLLISION)
-        self.sim.step(torques, self.substeps, after_solve=self._record_contacts, active=stepped)
+        self._simulate(torques, stepped)
         self.ticks += 1 if stepped is None else stepped.long()
         self._post_tick(stepped)
         return self._outputs(with_reward=True)
@@ -294,6 +308,21 @@ class WarpJacoEnv(EnvBase):
         self.sim.set_state(self.sim.qpos[ids].clone(), self.sim.qvel[ids].clone(), ids)
 
     # ---- simulation and events ------------------------------------------------------------------
+    def _simulate(self, torques: torch.Tensor, stepped: torch.Tensor | None) -> None:
+        """One control tick of the worlds (``stepped``: only those; ``None``: all) at ``torques [N, dof]``."""
+        self.sim.ctrl[:, : torques.shape[-1]].copy_(torques)
+        if self.cuda_graph and stepped is None:
+            if self._tick_graph is None and self._eager_ticks >= 1:  # the first tick ran eagerly: kernels are loaded
+                graph = torch.cuda.CUDAGraph()
+                with torch.cuda.graph(graph):  # records the launches; nothing runs until replay
+                    self.sim.step(None, self.substeps, after_solve=self._record_contacts)
+                self._tick_graph = graph
+            if self._tick_graph is not None:
+                self._tick_graph.replay()
+                return
+        self.sim.step(None, self.substeps, after_solve=self._record_contacts, active=stepped)
+        self._eager_ticks += 1
+
     def _record_contacts(self) -> None:
         """After a substep's solve: each world's counted contacts (robot geom on anything but an allowed pair, with
         constraint rows), their largest normal force and its geom pair, merged into the tick's (the C env's rule:

@@ -436,3 +436,18 @@ def test_an_opened_door_turns_the_plane_and_pays_as_on_c(warp_door: WarpDoorEnv,
     assert torch.equal(out_w["terminated"], out_c["terminated"])
     bonus = out_c["reward"][:, 0] > c_env.reward_config.success / 2  # the success bonus was paid
     assert bonus.any() == (velocity == 0.0) and torch.equal(bonus, out_c["terminated"][:, 0] & ~out_c["safety", "collision"][:, 0])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
+def test_cuda_graph_ticks_equal_eager_ticks() -> None:
+    """``cuda_graph=True`` replays the tick's captured kernels: the same states, events and rewards as eager ticks."""
+    envs = [WarpTrajFollowEnv(64, device="cuda:0", seed=1, eval_obstacles=True, cuda_graph=graph) for graph in (False, True)]
+    outs = []
+    for env in envs:
+        td = env.reset()
+        for _ in range(12):  # the second tick is captured, the rest replayed
+            td = env.step(td.set("action", td["robot", "bias"] * 1.1))["next"]
+        outs.append(td)
+    assert envs[1]._tick_graph is not None
+    for key in (("robot", "q"), ("robot", "qd"), "reward", ("safety", "collision_count")):
+        torch.testing.assert_close(outs[1][key], outs[0][key], rtol=1e-5, atol=1e-5)
