@@ -16,6 +16,7 @@ events, terminations): none of them fell within float32 noise of its threshold i
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -41,7 +42,8 @@ from rmp_torch.schema import COLLISION_KINDS  # noqa: E402
 from rmp_torch.transforms import controlled_env  # noqa: E402
 
 N = 4
-DEVICE = "cpu"
+#: warp's CPU device here; a CUDA device where there is one (or the device named by RMP_TEST_WARP_DEVICE)
+DEVICE = os.environ.get("RMP_TEST_WARP_DEVICE") or ("cuda:0" if torch.cuda.is_available() else "cpu")
 
 
 @pytest.fixture(scope="module")
@@ -55,8 +57,8 @@ def toward_current_via_point(td):
     obs = td["observation"].double()
     via = obs[:, 13 : 13 + 3 * N_VIA].reshape(-1, N_VIA, 3)
     current = obs[:, 13 + 3 * N_VIA : 13 + 4 * N_VIA].sum(1).long().clamp(max=N_VIA - 1)
-    target = via[torch.arange(len(obs)), current]
-    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype)
+    target = via[torch.arange(len(obs), device=obs.device), current]
+    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype, device=obs.device)
     action[:, :3] = ((target - td["robot", "ee_position"].double()) / POSITION_SCALE).clamp(-1, 1)
     action[:, 6:] = 1.0
     td["action"] = action
@@ -92,16 +94,16 @@ def until_first_done(rollout) -> torch.Tensor:
 
 def test_specs_are_the_c_envs(warp_env: WarpTrajFollowEnv) -> None:
     c_env = TrajFollowEnv(N, seed=0, eval_obstacles=True)
-    assert warp_env.observation_spec == c_env.observation_spec
-    assert warp_env.action_spec == c_env.action_spec
-    assert warp_env.reward_spec == c_env.reward_spec and warp_env.done_spec == c_env.done_spec
+    assert warp_env.observation_spec == c_env.observation_spec.to(warp_env.device)
+    assert warp_env.action_spec == c_env.action_spec.to(warp_env.device)
+    assert warp_env.reward_spec == c_env.reward_spec.to(warp_env.device) and warp_env.done_spec == c_env.done_spec.to(warp_env.device)
     check_env_specs(warp_env, seed=0)
 
 
 def test_trajectories_rewards_and_reaches_match_mujoco_c(warp_env: WarpTrajFollowEnv) -> None:
     _, c_agent, td_c, w_agent, td_w = synced_pair(warp_env, seed=3)
     rc = c_agent.rollout(60, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_c)
-    rw = w_agent.rollout(60, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_w)
+    rw = w_agent.rollout(60, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_w).cpu()
     valid = until_first_done(rc)  # after an end the two envs draw different scenes
 
     def diff(key) -> float:
@@ -145,7 +147,7 @@ def test_collisions_match_mujoco_c(warp_env: WarpTrajFollowEnv, edit, kind: str)
     penetration is a few float32 roundings deep, its force follows the penetration)."""
     _, c_agent, td_c, w_agent, td_w = synced_pair(warp_env, seed=5, edit=edit)
     rc = c_agent.rollout(30, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_c)
-    rw = w_agent.rollout(30, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_w)
+    rw = w_agent.rollout(30, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_w).cpu()
     valid = until_first_done(rc)
     hit = rc["next", "safety", "collision"].squeeze(-1) & valid
     assert hit.any(1).all(), "every env of the C run must collide"
@@ -175,7 +177,7 @@ def test_joint_limit_events_match_mujoco_c(warp_env: WarpTrajFollowEnv) -> None:
     warp_env.set_arm_state(torch.arange(N), torch.as_tensor(q), torch.zeros(N, c_env.robot.dof))
     bias_c = c_env.current_state()["robot", "bias"]
     out_c = c_env.step(c_env.current_state().set("action", bias_c))["next"]
-    out_w = warp_env.step(warp_env.current_state().set("action", bias_c.float()))["next"]
+    out_w = warp_env.step(warp_env.current_state().set("action", bias_c.float().to(DEVICE)))["next"].cpu()
     for td in (out_c, out_w):
         assert td["safety", "joint_limit"].all() and (td["safety", "joint_limit_count"] == 1).all() and td["terminated"].all()
     torch.testing.assert_close(out_w["reward"].double(), out_c["reward"], rtol=1e-5, atol=1e-3)
@@ -190,12 +192,12 @@ def test_partial_reset_leaves_the_other_worlds_alone(warp_env: WarpTrajFollowEnv
         td = env.step(td.set("action", td["robot", "bias"].clone()))["next"]
     before = env.current_state()
     via_before = env.via_points.clone()
-    reset = torch.tensor([True, False, True, False])[:, None]
+    reset = torch.tensor([True, False, True, False], device=env.device)[:, None]
     after = env.reset(before.clone().set("_reset", reset))
     keep, fresh = ~reset[:, 0], reset[:, 0]
     assert torch.equal(after["robot", "q"][keep], before["robot", "q"][keep])
     assert torch.equal(env.via_points[keep], via_before[keep])
-    home = torch.as_tensor(env.robot.home, dtype=torch.float32)
+    home = torch.as_tensor(env.robot.home, dtype=torch.float32, device=env.device)
     assert ((after["robot", "q"][fresh] - home).abs() <= env.reset_noise + 1e-6).all()
     assert (after["robot", "qd"][fresh] == 0).all() and (env.ticks[fresh] == 0).all() and (env.ticks[keep] == 3).all()
     assert not torch.equal(env.via_points[fresh], via_before[fresh])
@@ -213,8 +215,8 @@ def test_scenes_meet_the_sampling_constraints_and_follow_the_seed(warp_env: Warp
     assert not torch.equal(scenes[0][0], scenes[2][0])
     via, spheres = scenes[0]
     local = (via - env.base_position) @ env.base_rotation
-    assert (local >= torch.as_tensor(host.via_low, dtype=torch.float32) - 1e-6).all()
-    assert (local <= torch.as_tensor(host.via_high, dtype=torch.float32) + 1e-6).all()
+    assert (local >= torch.as_tensor(host.via_low, dtype=torch.float32, device=env.device) - 1e-6).all()
+    assert (local <= torch.as_tensor(host.via_high, dtype=torch.float32, device=env.device) + 1e-6).all()
     previous = torch.cat([env._home_ee.expand(N, 1, 3), via[:, :-1]], dim=1)
     assert ((via - previous).norm(dim=-1) >= host.min_via_separation - 1e-6).all()
     radius = float(host._sphere_radius[0])
@@ -240,7 +242,7 @@ def test_the_rmp_vices_transform_runs_over_it_and_agrees_with_c(warp_env: WarpTr
     """RMP-VICES, unchanged, over both envs from the same scene and state (its spheres live): the same arm motion."""
     _, c_agent, td_c, w_agent, td_w = synced_pair(warp_env, seed=2, controller="rmp_vices")
     rc = c_agent.rollout(8, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_c)
-    rw = w_agent.rollout(8, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_w)
+    rw = w_agent.rollout(8, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_w).cpu()
     valid = until_first_done(rc)
     assert (rc["next", "robot", "q"][:, -1] - rc["robot", "q"][:, 0]).abs().max() > 0.05  # the arm moved
     torch.testing.assert_close(rw["next", "robot", "q"].double()[valid], rc["next", "robot", "q"][valid], rtol=0, atol=1e-4)
@@ -314,7 +316,7 @@ def warp_block() -> WarpBlockEnv:
 def toward_the_block(td):
     """A scripted VICES action: the goal towards the block centre (the hand lands on the block and pushes it)."""
     obs = td["observation"].double()
-    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype)
+    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype, device=obs.device)
     action[:, :3] = (obs[:, 7:10] / POSITION_SCALE).clamp(-1, 1)
     action[:, 6:] = 1.0
     td["action"] = action
@@ -323,7 +325,8 @@ def toward_the_block(td):
 
 def test_block_specs_and_scenes(warp_block: WarpBlockEnv) -> None:
     c_env = BlockEnv(N, seed=0)
-    assert warp_block.observation_spec == c_env.observation_spec and warp_block.action_spec == c_env.action_spec
+    assert warp_block.observation_spec == c_env.observation_spec.to(warp_block.device)
+    assert warp_block.action_spec == c_env.action_spec.to(warp_block.device)
     check_env_specs(warp_block, seed=0)
     warp_block.set_seed(9)
     warp_block.reset()
@@ -355,7 +358,7 @@ def test_block_pushing_matches_mujoco_c(warp_block: WarpBlockEnv) -> None:
     warp_block.set_arm_state(ids, torch.as_tensor(c_env.arm.q), torch.as_tensor(c_env.arm.qd))
     td_w = warp_block.current_state().update({("controller", "clipped_fraction"): td_w["controller", "clipped_fraction"]})
     rc = c_agent.rollout(30, toward_the_block, break_when_any_done=False, auto_reset=False, tensordict=td_c)
-    rw = w_agent.rollout(30, toward_the_block, break_when_any_done=False, auto_reset=False, tensordict=td_w)
+    rw = w_agent.rollout(30, toward_the_block, break_when_any_done=False, auto_reset=False, tensordict=td_w).cpu()
     assert not rc["next", "done"].any() and not rw["next", "done"].any()
     block_c = rc["next", "observation"][..., 10:13] - rc["observation"][:, :1, 10:13]  # goal − block moves with the block
     block_w = rw["next", "observation"][..., 10:13].double() - rw["observation"][:, :1, 10:13].double()
@@ -378,7 +381,7 @@ def warp_door() -> WarpDoorEnv:
 def toward_the_handle(td):
     """A scripted VICES action: the goal towards the handle (observation 13–16)."""
     obs = td["observation"].double()
-    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype)
+    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype, device=obs.device)
     action[:, :3] = ((obs[:, 13:16] - obs[:, 0:3]) / POSITION_SCALE).clamp(-1, 1)
     action[:, 6:] = 1.0
     td["action"] = action
@@ -387,7 +390,8 @@ def toward_the_handle(td):
 
 def test_door_specs(warp_door: WarpDoorEnv) -> None:
     c_env = DoorEnv(N, seed=0)
-    assert warp_door.observation_spec == c_env.observation_spec and warp_door.action_spec == c_env.action_spec
+    assert warp_door.observation_spec == c_env.observation_spec.to(warp_door.device)
+    assert warp_door.action_spec == c_env.action_spec.to(warp_door.device)
     check_env_specs(warp_door, seed=0)
     with pytest.raises(ValueError, match="'eval_obstacles'"):
         WarpDoorEnv(1, device=DEVICE, eval_obstacles=True)
@@ -401,7 +405,7 @@ def test_door_reaching_matches_mujoco_c(warp_door: WarpDoorEnv) -> None:
     warp_door.set_arm_state(torch.arange(N), torch.as_tensor(c_env.arm.q), torch.as_tensor(c_env.arm.qd))
     td_w = warp_door.current_state().update({("controller", "clipped_fraction"): td_w["controller", "clipped_fraction"]})
     rc = c_agent.rollout(20, toward_the_handle, break_when_any_done=False, auto_reset=False, tensordict=td_c)
-    rw = w_agent.rollout(20, toward_the_handle, break_when_any_done=False, auto_reset=False, tensordict=td_w)
+    rw = w_agent.rollout(20, toward_the_handle, break_when_any_done=False, auto_reset=False, tensordict=td_w).cpu()
     closed = (rc["next", "observation"][..., 16].abs() < 1e-5).cumprod(dim=1).bool() & until_first_done(rc)
     assert closed[:, :10].all()
     assert ((rc["next", "observation"][:, 9, 0:3] - rc["observation"][:, 0, 0:3]).norm(dim=-1) > 0.05).all()  # the hand moved
@@ -428,7 +432,7 @@ def test_an_opened_door_turns_the_plane_and_pays_as_on_c(warp_door: WarpDoorEnv,
     warp_door.set_hinge(ids, torch.full((N,), angle), torch.full((N,), velocity))
     out_c = c_env.step(c_env.current_state().set("action", c_env.current_state()["robot", "bias"]))["next"]
     state_w = warp_door.current_state()
-    out_w = warp_door.step(state_w.set("action", state_w["robot", "bias"]))["next"]
+    out_w = warp_door.step(state_w.set("action", state_w["robot", "bias"]))["next"].cpu()
     for leaf in ("plane_normals", "plane_angular_velocities", "plane_hand_contact"):
         torch.testing.assert_close(out_w["obstacles", leaf].double(), out_c["obstacles", leaf], rtol=0, atol=1e-4)
     assert (out_c["obstacles", "plane_normals"][:, 1, 0] - (-math.cos(angle))).abs().max() < 0.02  # it turned
