@@ -105,8 +105,7 @@ class WarpBlockEnv(WarpJacoEnv):
     def set_task(self, env_ids: Sequence[int] | torch.Tensor, block_pos: torch.Tensor, goal_pos: torch.Tensor) -> None:
         """Put the block of ``env_ids`` at rest at ``block_pos [k, 3]`` and the goal at ``goal_pos [k, 3]`` (world, m),
         then recompute the derived quantities (the C env's :meth:`~envs.block_env.BlockEnv.set_task`)."""
-        ids = torch.as_tensor(env_ids, dtype=torch.int64, device=self.device).reshape(-1)
-        qpos, qvel = self.sim.qpos[ids].clone(), self.sim.qvel[ids].clone()
+        ids, qpos, qvel = self._editable_state(env_ids)
         start = torch.as_tensor(block_pos, dtype=SIM_DTYPE, device=self.device).reshape(len(ids), 3)
         goal = torch.as_tensor(goal_pos, dtype=SIM_DTYPE, device=self.device).reshape(len(ids), 3)
         self._place_task(ids, start, goal, qpos, qvel)

@@ -70,8 +70,7 @@ class WarpDoorEnv(WarpJacoEnv):
     def set_hinge(self, env_ids: Sequence[int] | torch.Tensor, angle: torch.Tensor, velocity: torch.Tensor) -> None:
         """Put the doors of ``env_ids`` at hinge angle ``angle [k]`` (rad) and velocity ``velocity [k]`` (rad/s), then
         recompute the derived quantities; the episode goes on."""
-        ids = torch.as_tensor(env_ids, dtype=torch.int64, device=self.device).reshape(-1)
-        qpos, qvel = self.sim.qpos[ids].clone(), self.sim.qvel[ids].clone()
+        ids, qpos, qvel = self._editable_state(env_ids)
         qpos[:, self._hinge_qpos] = torch.as_tensor(angle, dtype=SIM_DTYPE, device=self.device)
         qvel[:, self._hinge_dof] = torch.as_tensor(velocity, dtype=SIM_DTYPE, device=self.device)
         self.sim.set_state(qpos, qvel, ids)

@@ -204,7 +204,6 @@ class WarpJacoEnv(EnvBase):
         self.prev_collision, self.prev_joint_limit = zeros(dtype=torch.bool), zeros(dtype=torch.bool)
         self.collision_count, self.joint_limit_count = zeros(dtype=torch.int64), zeros(dtype=torch.int64)
         self.reward, self.terminated, self.truncated = zeros(), zeros(dtype=torch.bool), zeros(dtype=torch.bool)
-        self._slot_world = torch.arange(n + 1, device=dev)  # a spare row n collects the pool's unused slots
         self._float_layout = Layout(float_fields(self.observation_size, self.robot.dof, s, p))
         self._int_layout = Layout(INT_FIELDS)
 
@@ -292,11 +291,16 @@ class WarpJacoEnv(EnvBase):
     def set_arm_state(self, env_ids: Sequence[int] | torch.Tensor, q: torch.Tensor, qd: torch.Tensor) -> None:
         """Put the arms of ``env_ids`` at ``q``, ``qd [k, dof]`` (rad, rad/s), clear their solver warm start and
         recompute every world's derived quantities; the episode goes on (no reset)."""
-        ids = torch.as_tensor(env_ids, dtype=torch.int64, device=self.device).reshape(-1)
-        qpos, qvel = self.sim.qpos[ids].clone(), self.sim.qvel[ids].clone()
+        ids, qpos, qvel = self._editable_state(env_ids)
         qpos[:, self._q] = torch.as_tensor(q, dtype=SIM_DTYPE, device=self.device)
         qvel[:, self._v] = torch.as_tensor(qd, dtype=SIM_DTYPE, device=self.device)
         self.sim.set_state(qpos, qvel, ids)
+
+    def _editable_state(self, env_ids: Sequence[int] | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(ids [k], qpos [k, nq], qvel [k, nv])``: the worlds ``env_ids`` and copies of their state, to edit and put
+        back with ``self.sim.set_state(qpos, qvel, ids)``."""
+        ids = torch.as_tensor(env_ids, dtype=torch.int64, device=self.device).reshape(-1)
+        return ids, self.sim.qpos[ids].clone(), self.sim.qvel[ids].clone()
 
     def set_spheres(self, env_ids: Sequence[int] | torch.Tensor, centers: torch.Tensor, mask: torch.Tensor) -> None:
         """Place the sphere slots of ``env_ids``: ``centers [k, S, 3]`` (m, world), ``mask [k, S]`` (masked-out spheres

@@ -52,17 +52,23 @@ def warp_env() -> WarpTrajFollowEnv:
     return WarpTrajFollowEnv(N, device=DEVICE, seed=3, eval_obstacles=True)
 
 
+def vices_toward(td, offset: torch.Tensor):
+    """``td`` with a scripted VICES action: the goal one position-scale step along ``offset [N, 3]`` (m, from the end
+    effector to the target), top stiffness."""
+    action = torch.zeros(offset.shape[0], 12, dtype=td["observation"].dtype, device=offset.device)
+    action[:, :3] = (offset / POSITION_SCALE).clamp(-1, 1)
+    action[:, 6:] = 1.0
+    td["action"] = action
+    return td
+
+
 def toward_current_via_point(td):
-    """A scripted VICES action: the goal 1 position-scale step towards the current via point, top stiffness."""
+    """The scripted VICES action towards the current via point."""
     obs = td["observation"].double()
     via = obs[:, 13 : 13 + 3 * N_VIA].reshape(-1, N_VIA, 3)
     current = obs[:, 13 + 3 * N_VIA : 13 + 4 * N_VIA].sum(1).long().clamp(max=N_VIA - 1)
     target = via[torch.arange(len(obs), device=obs.device), current]
-    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype, device=obs.device)
-    action[:, :3] = ((target - td["robot", "ee_position"].double()) / POSITION_SCALE).clamp(-1, 1)
-    action[:, 6:] = 1.0
-    td["action"] = action
-    return td
+    return vices_toward(td, target - td["robot", "ee_position"].double())
 
 
 def synced_pair(warp_env: WarpTrajFollowEnv, seed: int, edit=None, controller: str = "vices"):
@@ -92,12 +98,15 @@ def until_first_done(rollout) -> torch.Tensor:
     return torch.arange(done.shape[1])[None] <= first[:, None]
 
 
-def test_specs_are_the_c_envs(warp_env: WarpTrajFollowEnv) -> None:
-    c_env = TrajFollowEnv(N, seed=0, eval_obstacles=True)
-    assert warp_env.observation_spec == c_env.observation_spec.to(warp_env.device)
-    assert warp_env.action_spec == c_env.action_spec.to(warp_env.device)
-    assert warp_env.reward_spec == c_env.reward_spec.to(warp_env.device) and warp_env.done_spec == c_env.done_spec.to(warp_env.device)
+def assert_specs_match(warp_env, c_env) -> None:
+    """The warp env's four specs are the C env's (on the warp env's device), and TorchRL's spec check passes."""
+    for name in ("observation_spec", "action_spec", "reward_spec", "done_spec"):
+        assert getattr(warp_env, name) == getattr(c_env, name).to(warp_env.device), name
     check_env_specs(warp_env, seed=0)
+
+
+def test_specs_are_the_c_envs(warp_env: WarpTrajFollowEnv) -> None:
+    assert_specs_match(warp_env, TrajFollowEnv(N, seed=0, eval_obstacles=True))
 
 
 def test_trajectories_rewards_and_reaches_match_mujoco_c(warp_env: WarpTrajFollowEnv) -> None:
@@ -264,25 +273,14 @@ def test_bad_input_is_an_error_naming_it(warp_env: WarpTrajFollowEnv) -> None:
 def test_the_trainer_trains_on_it_and_resumes_exactly(tmp_path) -> None:
     """``env.backend=warp``: a tiny PPO run on the warp env, and the same run killed after batch 3 and resumed, log the
     same seed-determined scalars (the env is rebuilt from the segment's seed at every checkpoint segment)."""
+    from test_trainer import TINY
+
     from trainers.config import compose_config
     from trainers.environment import make_env
     from trainers.logs import read_scalar
     from trainers.ppo import PPOTrainer
 
-    tiny = [
-        "env.backend=warp",
-        "env.sim_device=cpu",
-        "env.compile_tree=false",
-        "env.num_envs=2",
-        "env.episode_steps=6",
-        "env.ticks=2",
-        "collector.frames_per_batch=8",
-        "collector.batches=4",
-        "loss.mini_batch_size=4",
-        "loss.ppo_epochs=2",
-        "checkpoint.every=2",
-        "logger.progress=false",
-    ]
+    tiny = [*TINY, "env.backend=warp", "env.sim_device=cpu", "logger.progress=false"]
     straight = PPOTrainer(compose_config("train", [*tiny, f"run_dir={tmp_path / 'a'}"]))
     from envs.warp_traj import WarpTrajFollowEnv
 
@@ -314,20 +312,12 @@ def warp_block() -> WarpBlockEnv:
 
 
 def toward_the_block(td):
-    """A scripted VICES action: the goal towards the block centre (the hand lands on the block and pushes it)."""
-    obs = td["observation"].double()
-    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype, device=obs.device)
-    action[:, :3] = (obs[:, 7:10] / POSITION_SCALE).clamp(-1, 1)
-    action[:, 6:] = 1.0
-    td["action"] = action
-    return td
+    """The scripted VICES action towards the block centre (the hand lands on the block and pushes it)."""
+    return vices_toward(td, td["observation"][:, 7:10].double())
 
 
 def test_block_specs_and_scenes(warp_block: WarpBlockEnv) -> None:
-    c_env = BlockEnv(N, seed=0)
-    assert warp_block.observation_spec == c_env.observation_spec.to(warp_block.device)
-    assert warp_block.action_spec == c_env.action_spec.to(warp_block.device)
-    check_env_specs(warp_block, seed=0)
+    assert_specs_match(warp_block, BlockEnv(N, seed=0))
     warp_block.set_seed(9)
     warp_block.reset()
     start, goal = warp_block.block_start, warp_block.goal_position
@@ -379,20 +369,13 @@ def warp_door() -> WarpDoorEnv:
 
 
 def toward_the_handle(td):
-    """A scripted VICES action: the goal towards the handle (observation 13–16)."""
+    """The scripted VICES action towards the handle (observation 13–16)."""
     obs = td["observation"].double()
-    action = torch.zeros(len(obs), 12, dtype=td["observation"].dtype, device=obs.device)
-    action[:, :3] = ((obs[:, 13:16] - obs[:, 0:3]) / POSITION_SCALE).clamp(-1, 1)
-    action[:, 6:] = 1.0
-    td["action"] = action
-    return td
+    return vices_toward(td, obs[:, 13:16] - obs[:, 0:3])
 
 
 def test_door_specs(warp_door: WarpDoorEnv) -> None:
-    c_env = DoorEnv(N, seed=0)
-    assert warp_door.observation_spec == c_env.observation_spec.to(warp_door.device)
-    assert warp_door.action_spec == c_env.action_spec.to(warp_door.device)
-    check_env_specs(warp_door, seed=0)
+    assert_specs_match(warp_door, DoorEnv(N, seed=0))
     with pytest.raises(ValueError, match="'eval_obstacles'"):
         WarpDoorEnv(1, device=DEVICE, eval_obstacles=True)
 
