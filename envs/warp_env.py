@@ -333,8 +333,12 @@ class WarpJacoEnv(EnvBase):
         a collision counts in the tick whose solve saw it; the pair is the tick's largest-force one)."""
         n = self.num_envs
         c = self.sim.contacts()
-        g1, g2 = c.geom[:, 0].long(), c.geom[:, 1].long()
-        counted = c.valid & c.included & (g1 >= 0) & (g2 >= 0) & self._pair_table[g1.clamp(min=0), g2.clamp(min=0)]
+        raw1, raw2 = c.geom[:, 0].long(), c.geom[:, 1].long()
+        # slots past the detected count hold stale entries (and a flex contact has geom −1): clamped for the lookups,
+        # masked out by ``counted``
+        last = self.model.ngeom - 1
+        g1, g2 = raw1.clamp(0, last), raw2.clamp(0, last)
+        counted = c.valid & c.included & (raw1 >= 0) & (raw2 >= 0) & self._pair_table[g1, g2]
         force = c.force[:, 0].abs()
         world = torch.where(counted, c.world.long(), n)  # uncounted slots go to the spare row n
         best = torch.full((n + 1,), -1.0, dtype=force.dtype, device=self.device)
