@@ -105,9 +105,7 @@ class Outputs:
         self.int_layout = Layout(INT_FIELDS)
         self.ints = np.zeros((n, self.int_layout.width), dtype=np.int64)
         self.int_views = self.int_layout.numpy_views(self.ints)
-        keys = layout.keys + self.bool_layout.keys + self.int_layout.keys
-        self._groups = [key[0] if isinstance(key, tuple) else None for key in keys]
-        self._leaves = [key[1] if isinstance(key, tuple) else key for key in keys]
+        self._groups, self._leaves = output_keys(layout, self.bool_layout, self.int_layout)
 
     def tensordict(self, with_reward: bool, np_dtype: np.dtype, batch_size: torch.Size, device: torch.device) -> TensorDictBase:
         """One tensor per dtype from the numpy buffers (fresh storage each call), split into keyed views."""
@@ -116,23 +114,38 @@ class Outputs:
         values = self.float_layout.torch_views(torch.from_numpy(self.floats.astype(np_dtype)))
         values += self.bool_layout.torch_views(torch.from_numpy(self.bools.copy()))
         values += self.int_layout.torch_views(torch.from_numpy(self.ints.copy()))
-        robot: dict = {}
-        obstacles: dict = {}
-        safety: dict = {}
-        source: dict = {"robot": None, "obstacles": None, "safety": None}  # the key order of the previous versions
-        groups = {None: source, "robot": robot, "obstacles": obstacles, "safety": safety}
-        for group, leaf, value in zip(self._groups, self._leaves, values):
-            groups[group][leaf] = value
-        if not with_reward:
-            del source["reward"]
-        # _new_unsafe skips re-validating shapes we built ourselves (as torchrl's brax and
-        # mujoco_playground wrappers do); nested=False: the values are already tensors / tensordicts
-        new = TensorDict._new_unsafe
-        source["robot"] = new(robot, batch_size=batch_size, nested=False)
-        source["obstacles"] = new(obstacles, batch_size=batch_size, nested=False)
-        source["safety"] = new(safety, batch_size=batch_size, nested=False)
-        out = new(source, batch_size=batch_size, nested=False)
+        out = keyed_tensordict(self._groups, self._leaves, values, with_reward, batch_size)
         return out if device == torch.device("cpu") else out.to(device)
+
+
+def output_keys(float_layout: Layout, bool_layout: Layout, int_layout: Layout) -> tuple[list, list]:
+    """``(groups, leaves)``: each output's group (``"robot"``, ``"obstacles"``, ``"safety"``, or ``None`` at the top)
+    and leaf name, in the order of the float, bool and int layouts' keys."""
+    keys = float_layout.keys + bool_layout.keys + int_layout.keys
+    return [key[0] if isinstance(key, tuple) else None for key in keys], [key[1] if isinstance(key, tuple) else key for key in keys]
+
+
+def keyed_tensordict(
+    groups: Sequence[str | None], leaves: Sequence[str], values: Sequence[torch.Tensor], with_reward: bool, batch_size: torch.Size
+) -> TensorDictBase:
+    """The env's output TensorDict from one tensor per output (``[N, *shape]``, named by ``groups`` / ``leaves``,
+    :func:`output_keys`), ``"reward"`` left out unless ``with_reward``."""
+    robot: dict = {}
+    obstacles: dict = {}
+    safety: dict = {}
+    source: dict = {"robot": None, "obstacles": None, "safety": None}  # the key order of the previous versions
+    by_group = {None: source, "robot": robot, "obstacles": obstacles, "safety": safety}
+    for group, leaf, value in zip(groups, leaves, values):
+        by_group[group][leaf] = value
+    if not with_reward:
+        del source["reward"]
+    # _new_unsafe skips re-validating shapes we built ourselves (as torchrl's brax and
+    # mujoco_playground wrappers do); nested=False: the values are already tensors / tensordicts
+    new = TensorDict._new_unsafe
+    source["robot"] = new(robot, batch_size=batch_size, nested=False)
+    source["obstacles"] = new(obstacles, batch_size=batch_size, nested=False)
+    source["safety"] = new(safety, batch_size=batch_size, nested=False)
+    return new(source, batch_size=batch_size, nested=False)
 
 
 def build_specs(

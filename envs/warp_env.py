@@ -39,12 +39,13 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
 from envs import scene as mjscene
 from envs.base import JacoBatchedEnv
-from envs.layout import BOOL_KEYS, INT_FIELDS, Layout, build_specs, float_fields
+from envs.gather import dense_block_index
+from envs.layout import BOOL_KEYS, INT_FIELDS, Layout, build_specs, float_fields, keyed_tensordict, output_keys
 from envs.warp_sim import DEFAULT_NCONMAX, DEFAULT_NJMAX, WarpSim
 from rmp_torch.schema import COLLISION_KINDS
 
@@ -156,7 +157,9 @@ class WarpJacoEnv(EnvBase):
             return slice(start, start + int(model.sensor(name).dim[0]))
 
         self._ee_pos, self._ee_quat = sensor(mjscene.SENSOR_EE_POS), sensor(mjscene.SENSOR_EE_QUAT)
-        self._ee_linvel, self._ee_angvel = sensor(mjscene.SENSOR_EE_LINVEL), sensor(mjscene.SENSOR_EE_ANGVEL)
+        self._ee_state = slice(self._ee_pos.start, sensor(mjscene.SENSOR_EE_ANGVEL).stop)
+        if self._ee_state.stop - self._ee_state.start != 13:
+            raise AssertionError("EE sensors must be consecutive: position, quaternion, linear and angular velocity")
         x_axis = int(model.sensor(mjscene.SENSOR_EE_XAXIS).adr[0])
         self._ee_axes = slice(x_axis, x_axis + 9)  # x, y, z axes consecutive: the rotation's columns
 
@@ -164,6 +167,8 @@ class WarpJacoEnv(EnvBase):
             return torch.as_tensor(np.asarray(array), dtype=dtype, device=dev)
 
         safety = host.safety
+        # the arm's dense inertia block read straight from MuJoCo's CSR M, as the C env's gather does
+        self._mass_index = const(dense_block_index(model, host._v0, dof), torch.int64)
         self._torque_limits = const(self.torque_limits)
         self._home = const(self.robot.home)
         self._pair_table = const(safety._pair_table, torch.bool)
@@ -205,7 +210,10 @@ class WarpJacoEnv(EnvBase):
         self.collision_count, self.joint_limit_count = zeros(dtype=torch.int64), zeros(dtype=torch.int64)
         self.reward, self.terminated, self.truncated = zeros(), zeros(dtype=torch.bool), zeros(dtype=torch.bool)
         self._float_layout = Layout(float_fields(self.observation_size, self.robot.dof, s, p))
+        self._bool_layout = Layout([(key, (1,)) for key in BOOL_KEYS])
         self._int_layout = Layout(INT_FIELDS)
+        self._groups, self._leaves = output_keys(self._float_layout, self._bool_layout, self._int_layout)
+        self._slots = torch.arange(self.sim.d.naconmax, device=dev)  # the contact pool's slot indices
 
     # ---- the arm's state (views of the simulator's arrays) --------------------------------------
     @property
@@ -230,8 +238,7 @@ class WarpJacoEnv(EnvBase):
 
     def ee_block(self) -> torch.Tensor:
         """``[N, 13]`` end-effector position, quaternion (w x y z), linear and angular velocity (world)."""
-        d = self.sim.sensordata
-        return torch.cat([d[:, self._ee_pos], d[:, self._ee_quat], d[:, self._ee_linvel], d[:, self._ee_angvel]], dim=1)
+        return self.sim.sensordata[:, self._ee_state]
 
     # ---- TorchRL API ----------------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
@@ -305,11 +312,11 @@ class WarpJacoEnv(EnvBase):
     def set_spheres(self, env_ids: Sequence[int] | torch.Tensor, centers: torch.Tensor, mask: torch.Tensor) -> None:
         """Place the sphere slots of ``env_ids``: ``centers [k, S, 3]`` (m, world), ``mask [k, S]`` (masked-out spheres
         are parked), then recompute the derived quantities (contacts)."""
-        ids = torch.as_tensor(env_ids, dtype=torch.int64, device=self.device).reshape(-1)
+        ids, qpos, qvel = self._editable_state(env_ids)
         self.sphere_centers[ids] = torch.as_tensor(centers, dtype=SIM_DTYPE, device=self.device)
         self.sphere_mask[ids] = torch.as_tensor(mask, dtype=SIM_DTYPE, device=self.device)
         self._place_spheres(ids)
-        self.sim.set_state(self.sim.qpos[ids].clone(), self.sim.qvel[ids].clone(), ids)
+        self.sim.set_state(qpos, qvel, ids)
 
     # ---- simulation and events ------------------------------------------------------------------
     def _simulate(self, torques: torch.Tensor, stepped: torch.Tensor | None) -> None:
@@ -343,11 +350,10 @@ class WarpJacoEnv(EnvBase):
         world = torch.where(counted, c.world.long(), n)  # uncounted slots go to the spare row n
         best = torch.full((n + 1,), -1.0, dtype=force.dtype, device=self.device)
         best = best.scatter_reduce(0, world, torch.where(counted, force, -1.0), "amax")
-        slots = torch.arange(force.shape[0], device=self.device)
         spare = force.shape[0]
         is_best = counted & (force == best[world])
         first = torch.full((n + 1,), spare, dtype=torch.int64, device=self.device)
-        first = first.scatter_reduce(0, world, torch.where(is_best, slots, spare), "amin")[:n].clamp(max=spare - 1)
+        first = first.scatter_reduce(0, world, torch.where(is_best, self._slots, spare), "amin")[:n].clamp(max=spare - 1)
         best = best[:n]
         found = best >= 0.0
         a, b = g1[first], g2[first]
@@ -455,7 +461,7 @@ class WarpJacoEnv(EnvBase):
             ("robot", "qd"): self.qd,
             ("robot", "ee_position"): self.ee_position,
             ("robot", "bias"): sim.qfrc_bias[:, self._v],
-            ("robot", "mass_matrix"): sim.mass_matrix()[:, self._v, self._v],
+            ("robot", "mass_matrix"): sim.inertia_csr[:, self._mass_index],
             ("robot", "ee_rotation"): self.ee_rotation,
             ("robot", "base_position"): self.base_position.expand(n, 3),
             ("robot", "base_rotation"): self.base_rotation.expand(n, 3, 3),
@@ -492,26 +498,9 @@ class WarpJacoEnv(EnvBase):
             ("safety", "collision_kind_counts"): self.collision_kind_counts,
         }
         ints = torch.cat([counters[key].reshape(n, -1) for key in self._int_layout.keys], dim=1)
-        values = self._float_layout.torch_views(floats)
-        keys = list(self._float_layout.keys) + list(BOOL_KEYS) + list(self._int_layout.keys)
-        values += list(bools.unbind(1))
+        values = self._float_layout.torch_views(floats) + self._bool_layout.torch_views(bools)
         values += self._int_layout.torch_views(ints)
-        groups: dict = {"robot": {}, "obstacles": {}, "safety": {}}
-        source: dict = {}
-        for key, value in zip(keys, values):
-            if isinstance(key, tuple):
-                groups[key[0]][key[1]] = value
-            else:
-                source[key] = value if value.dim() > 1 else value[:, None]
-        if not with_reward:
-            del source["reward"]
-        new = TensorDict._new_unsafe
-        for group, leaves in groups.items():
-            for leaf, value in leaves.items():
-                if value.dim() == 1:
-                    leaves[leaf] = value[:, None]
-            source[group] = new(leaves, batch_size=self.batch_size, nested=False)
-        return new(source, batch_size=self.batch_size, nested=False)
+        return keyed_tensordict(self._groups, self._leaves, values, with_reward, self.batch_size)
 
 
 #: The per-episode safety record a diverged world's step output keeps over its reset.

@@ -226,6 +226,12 @@ class WarpSim:
             included=wp.to_torch(d.contact.efc_address)[:, 0] >= 0,
         )
 
+    @property
+    def inertia_csr(self) -> torch.Tensor:
+        """``[N, nC]`` MuJoCo's sparse joint-space inertia ``M`` of the current state (a view of warp's array; entry order
+        ``model.M_rowadr`` / ``M_colind``, as ``MjData.M``)."""
+        return self._inertia_csr
+
     def mass_matrix(self) -> torch.Tensor:
         """``[N, nv, nv]`` dense joint-space inertia (kg·m², symmetric) of the current state, scattered from the CSR
         ``M`` on the device.  The returned tensor is one buffer, rewritten by every call."""
