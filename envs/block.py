@@ -143,22 +143,41 @@ class BlockReward:
         h2c_scale: 1/m inside the hand → cube term's tanh (``None``: ``scale``, the paper's).  At 20 the term is
             ≈ 0.002 at the reset's hand-to-block distance (14–27 cm): no gradient towards the block; 5 keeps it
             ≈ 0.13–0.4 there (``BlockEnv(h2c_scale=5)``).
+        c2g_scale: 1/m inside the cube → goal term's tanh (``None``: ``scale``, the paper's).  At 20 the term is
+            ≤ 0.18 of its 5 beyond 10 cm, and the task's goals lie 10–20 cm from the start: a push the wrong way
+            costs nothing measurable until the block is near the goal.  5 keeps a slope over the whole push
+            (≈ 2.0 at 14 cm, 4.3 at the 3 cm tolerance; ``BlockEnv(c2g_scale=5)``).
+        c2g_progress: reward per metre the block comes nearer the goal (0: none, the paper's).  A shaping term
+            ``w (d_c2g(t−1) − d_c2g(t))`` per control tick: it sums over an episode to ``w`` times the distance
+            gained, pays nothing to an idle arm and charges a push the wrong way, where eq. 7's terms are flat
+            (a potential-based shaping, Ng, Harada & Russell 1999, with the discount taken as 1 inside an episode).
     """
 
     r_h2c: float = 1.0
     r_c2g: float = 5.0
     scale: float = 20.0
     h2c_scale: float | None = None
+    c2g_scale: float | None = None
+    c2g_progress: float = 0.0
 
     def __post_init__(self) -> None:
         validate_block_weights(self.r_h2c, self.r_c2g, self.scale)
-        if self.h2c_scale is not None and not (np.isfinite(self.h2c_scale) and self.h2c_scale > 0):
-            raise ValueError(f"h2c_scale must be finite and > 0, got {self.h2c_scale}")
+        if not (np.isfinite(self.c2g_progress) and self.c2g_progress >= 0):
+            raise ValueError(f"c2g_progress must be finite and >= 0, got {self.c2g_progress}")
+        for name in ("h2c_scale", "c2g_scale"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
 
     @property
     def hand_scale(self) -> float:
         """The hand → cube term's scale, 1/m: ``h2c_scale``, else ``scale``."""
         return self.scale if self.h2c_scale is None else self.h2c_scale
+
+    @property
+    def goal_scale(self) -> float:
+        """The cube → goal term's scale, 1/m: ``c2g_scale``, else ``scale``."""
+        return self.scale if self.c2g_scale is None else self.c2g_scale
 
 
 def validate_block_weights(r_h2c: float, r_c2g: float, scale: float = 20.0) -> None:
@@ -171,24 +190,32 @@ def validate_block_weights(r_h2c: float, r_c2g: float, scale: float = 20.0) -> N
 
 
 def block_reward(
-    d_h2c: np.ndarray, d_c2g: np.ndarray, r_h2c: float = 1.0, r_c2g: float = 5.0, scale: float = 20.0, h2c_scale: float | None = None
+    d_h2c: np.ndarray,
+    d_c2g: np.ndarray,
+    r_h2c: float = 1.0,
+    r_c2g: float = 5.0,
+    scale: float = 20.0,
+    h2c_scale: float | None = None,
+    c2g_scale: float | None = None,
 ) -> np.ndarray:
     """Per-tick block reward (paper eq. 7), vectorised over envs.
 
     Args:
         d_h2c: ``[N]`` distance end-effector site → block centre, m.
         d_c2g: ``[N]`` distance block centre → goal, m.
-        r_h2c, r_c2g, scale, h2c_scale: see :class:`BlockReward` (validated: ``r_c2g > r_h2c > 0``).
+        r_h2c, r_c2g, scale, h2c_scale, c2g_scale: see :class:`BlockReward` (validated: ``r_c2g > r_h2c > 0``).
 
     Returns:
         ``[N]`` reward in ``[0, r_h2c + r_c2g]``.
     """
     validate_block_weights(r_h2c, r_c2g, scale)
     hand = scale if h2c_scale is None else h2c_scale
+    goal = scale if c2g_scale is None else c2g_scale
     validate_block_weights(r_h2c, r_c2g, hand)
+    validate_block_weights(r_h2c, r_c2g, goal)
     d_h2c = np.asarray(d_h2c, dtype=np.float64)
     d_c2g = np.asarray(d_c2g, dtype=np.float64)
-    return r_h2c * (1.0 - np.tanh(hand * d_h2c)) + r_c2g * (1.0 - np.tanh(scale * d_c2g))
+    return r_h2c * (1.0 - np.tanh(hand * d_h2c)) + r_c2g * (1.0 - np.tanh(goal * d_c2g))
 
 
 def block_success(d_c2g: np.ndarray) -> np.ndarray:

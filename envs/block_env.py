@@ -51,6 +51,10 @@ class BlockEnv(JacoBatchedEnv):
         scene: the obstacle spheres (:class:`envs.scene_spec.SceneSpec`, default the paper's 2 static 5 cm spheres).
         h2c_scale: the hand → cube term's scale, 1/m (:attr:`envs.block.BlockReward.h2c_scale`; ``None``: that of
             ``reward_config``).  A scalar, so that ``task.env_kwargs.h2c_scale=5`` sets it from the command line.
+        c2g_scale: the cube → goal term's scale, 1/m (:attr:`envs.block.BlockReward.c2g_scale`; ``None``: that of
+            ``reward_config``), set as ``task.env_kwargs.c2g_scale=5``.
+        c2g_progress: reward per metre of the block's progress towards the goal
+            (:attr:`envs.block.BlockReward.c2g_progress`; ``None``: that of ``reward_config``).
         terminate_on_success: end the episode when the block reaches the goal (default).  ``False`` keeps it
             running to the time limit, as the paper's episodes (only collisions and joint-limit events end them):
             with no success bonus, ending there forfeits the reward of holding the block at the goal.
@@ -69,12 +73,20 @@ class BlockEnv(JacoBatchedEnv):
         eval_obstacles: bool = False,
         reward_config: block.BlockReward | None = None,
         h2c_scale: float | None = None,
+        c2g_scale: float | None = None,
+        c2g_progress: float | None = None,
         terminate_on_success: bool = True,
         **kwargs,
     ) -> None:
         self.eval_obstacles = eval_obstacles
         config = reward_config if reward_config is not None else block.BlockReward()
-        self.reward_config = config if h2c_scale is None else dataclasses.replace(config, h2c_scale=float(h2c_scale))
+        if h2c_scale is not None:
+            config = dataclasses.replace(config, h2c_scale=float(h2c_scale))
+        if c2g_scale is not None:
+            config = dataclasses.replace(config, c2g_scale=float(c2g_scale))
+        if c2g_progress is not None:
+            config = dataclasses.replace(config, c2g_progress=float(c2g_progress))
+        self.reward_config = config
         self.terminate_on_success = bool(terminate_on_success)
         kwargs.setdefault("base_pos", tuple(workcell.BASE_POS))
         super().__init__(num_envs, **kwargs)
@@ -98,6 +110,7 @@ class BlockEnv(JacoBatchedEnv):
         self.block_position = self.sensor(SENSOR_BLOCK_POS)
         self.block_start = np.zeros((self.num_envs, 3))
         self.goal_position = np.zeros((self.num_envs, 3))
+        self._last_c2g = np.zeros(self.num_envs)  # the previous tick's block → goal distance (progress term), m
         points, normals = block.block_planes()
         self.plane_points[:] = points
         self.plane_normals[:] = normals
@@ -120,6 +133,7 @@ class BlockEnv(JacoBatchedEnv):
         block.set_block_task(self.model, self.datas[i], start, goal)
         self.block_start[i] = start
         self.goal_position[i] = goal
+        self._last_c2g[i] = np.linalg.norm(np.asarray(goal, dtype=np.float64) - start)
 
     # ---- randomisation --------------------------------------------------------------------------
     def _reset_task(self, env_ids: np.ndarray) -> None:
@@ -144,7 +158,10 @@ class BlockEnv(JacoBatchedEnv):
         d_h2c, d_c2g = self.distances()
         c = self.reward_config
         # per tick = per agent step / T, as the trajectory task: an agent step sums to paper eq. 7
-        reward = block.block_reward(d_h2c, d_c2g, c.r_h2c, c.r_c2g, c.scale, c.h2c_scale) / self.ticks_per_agent_step
+        reward = block.block_reward(d_h2c, d_c2g, c.r_h2c, c.r_c2g, c.scale, c.h2c_scale, c.c2g_scale) / self.ticks_per_agent_step
+        if c.c2g_progress:
+            reward = reward + c.c2g_progress * (self._last_c2g - d_c2g)
+        self._last_c2g[:] = d_c2g
         success = block.block_success(d_c2g) if self.terminate_on_success else np.zeros(self.num_envs, dtype=bool)
         return reward, success
 

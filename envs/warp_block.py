@@ -2,7 +2,7 @@
 (training scenes: the spheres parked).
 
 Same work cell, free-jointed cube, observation ``[N, 13]`` (EE position, quaternion with ``w ≥ 0``, block − EE,
-goal − block), per-tick reward (paper eq. 7 over ``ticks_per_agent_step``, the ``h2c_scale`` option), success
+goal − block), per-tick reward (paper eq. 7 over ``ticks_per_agent_step``, the ``h2c_scale`` and ``c2g_scale`` options), success
 (the block within :data:`envs.block.GOAL_TOLERANCE` of the goal; ``terminate_on_success``), allowed contacts (hand on
 block) and table plane as the C env; see :mod:`envs.block_env`.  The block's start is uniform in
 :data:`envs.block.BLOCK_START_REGION` and the goal at a distance uniform in :data:`envs.block.GOAL_DISTANCE` in a
@@ -35,7 +35,7 @@ class WarpBlockEnv(WarpJacoEnv):
     Args:
         num_envs: ``N``.
         **kwargs: :class:`envs.warp_env.WarpJacoEnv`'s (device, dtype, seed, …) and :class:`~envs.block_env.BlockEnv`'s
-            (reward_config, h2c_scale, terminate_on_success, substeps, max_ticks, robot, …).
+            (reward_config, h2c_scale, c2g_scale, terminate_on_success, substeps, max_ticks, robot, …).
     """
 
     host_class = BlockEnv
@@ -51,7 +51,7 @@ class WarpBlockEnv(WarpJacoEnv):
         self.reward_config, self.terminate_on_success = host.reward_config, host.terminate_on_success
         config = self.reward_config
         block.validate_block_weights(config.r_h2c, config.r_c2g, config.scale)
-        self._h2c_scale = config.scale if config.h2c_scale is None else config.h2c_scale
+        self._h2c_scale, self._c2g_scale = config.hand_scale, config.goal_scale
         start = int(model.sensor(SENSOR_BLOCK_POS).adr[0])
         self._block_pos = slice(start, start + 3)
         joint = model.joint("block_joint")
@@ -59,6 +59,7 @@ class WarpBlockEnv(WarpJacoEnv):
         self._goal_mocap = int(model.body_mocapid[model.body("goal").id])
         self.block_start = torch.zeros(n, 3, dtype=SIM_DTYPE, device=dev)
         self.goal_position = torch.zeros(n, 3, dtype=SIM_DTYPE, device=dev)
+        self._last_c2g = torch.zeros(n, dtype=SIM_DTYPE, device=dev)  # the previous tick's d_c2g (progress term), m
 
     @property
     def block_position(self) -> torch.Tensor:
@@ -101,6 +102,7 @@ class WarpBlockEnv(WarpJacoEnv):
         qvel[:, self._block_qvel : self._block_qvel + 6] = 0.0
         self.sim.mocap_pos[ids, self._goal_mocap] = goal
         self.block_start[ids], self.goal_position[ids] = start, goal
+        self._last_c2g[ids] = (goal - start).norm(dim=-1)
 
     def set_task(self, env_ids: Sequence[int] | torch.Tensor, block_pos: torch.Tensor, goal_pos: torch.Tensor) -> None:
         """Put the block of ``env_ids`` at rest at ``block_pos [k, 3]`` and the goal at ``goal_pos [k, 3]`` (world, m),
@@ -119,11 +121,15 @@ class WarpBlockEnv(WarpJacoEnv):
     def _task_step(self) -> tuple[torch.Tensor, torch.Tensor]:
         d_h2c, d_c2g = self.distances()
         c = self.reward_config
-        reward = c.r_h2c * (1.0 - torch.tanh(self._h2c_scale * d_h2c)) + c.r_c2g * (1.0 - torch.tanh(c.scale * d_c2g))
+        reward = c.r_h2c * (1.0 - torch.tanh(self._h2c_scale * d_h2c)) + c.r_c2g * (1.0 - torch.tanh(self._c2g_scale * d_c2g))
+        reward = reward / self.ticks_per_agent_step
+        if c.c2g_progress:
+            reward = reward + c.c2g_progress * (self._last_c2g - d_c2g)
+        self._last_c2g.copy_(d_c2g)
         success = d_c2g < block.GOAL_TOLERANCE
         if not self.terminate_on_success:
             success = torch.zeros_like(success)
-        return reward / self.ticks_per_agent_step, success
+        return reward, success
 
     def _observation(self) -> torch.Tensor:
         d = self.sim.sensordata

@@ -204,6 +204,62 @@ def test_block_hand_term_scale_option_reaches_the_reset_distance() -> None:
         BlockEnv(1, h2c_scale=0.0)
 
 
+def test_block_goal_term_scale_option_pays_along_the_push() -> None:
+    """``c2g_scale``: the cube → goal term by hand at the reset's start-to-goal distance (10–20 cm), where the paper's
+    scale of 20 leaves ≤ 0.18 of its 5; with both scale options at once each term takes its own."""
+    env = BlockEnv(2, seed=5, dtype=torch.float64)
+    shaped = BlockEnv(2, seed=5, dtype=torch.float64, h2c_scale=5.0, c2g_scale=5.0)
+    out, out_shaped = random_steps(env, 5)["next"], random_steps(shaped, 5)["next"]
+    h2c, c2g = shaped.distances()
+    assert np.allclose(c2g, env.distances()[1]) and (c2g > 0.09).all()  # the same states, the block far from the goal
+    for i in range(2):
+        paper = 1 - math.tanh(20 * h2c[i]) + 5 * (1 - math.tanh(20 * c2g[i]))
+        wide = 1 - math.tanh(5 * h2c[i]) + 5 * (1 - math.tanh(5 * c2g[i]))
+        assert out["reward"][i, 0].item() * env.ticks_per_agent_step == pytest.approx(paper, abs=1e-9)
+        assert out_shaped["reward"][i, 0].item() * env.ticks_per_agent_step == pytest.approx(wide, abs=1e-9)
+    # the slope a push towards the goal earns at 14 cm (the median start), per m
+    slope = lambda s, d: 5 * s / math.cosh(s * d) ** 2  # noqa: E731  (−d/dd of 5 (1 − tanh(s d)))
+    assert slope(5, 0.14) > 8 * slope(20, 0.14)  # 15.9 against 1.5 per m
+    assert env.reward_config.goal_scale == 20.0 and shaped.reward_config.goal_scale == 5.0
+    assert shaped.reward_config.hand_scale == 5.0
+    with pytest.raises(ValueError, match="c2g_scale"):
+        BlockEnv(1, c2g_scale=float("nan"))
+
+
+def test_block_progress_term_pays_the_distance_gained() -> None:
+    """``c2g_progress``: the block dropped 5 cm above its goal (``set_task``) falls towards it; per tick the reward
+    exceeds the plain env's by ``w`` times the distance gained since the last tick, and over the ticks the extra sums
+    to ``w (0.05 − d_final)``.  An arm holding still off the block earns no extra."""
+    w = 100.0
+    plain = BlockEnv(1, seed=5, dtype=torch.float64, terminate_on_success=False)
+    shaped = BlockEnv(1, seed=5, dtype=torch.float64, terminate_on_success=False, c2g_progress=w)
+    extra, last = [], 0.05
+    for env in (plain, shaped):
+        env.reset()
+        goal = env.goal_position[0].copy()
+        env.set_task([0], (goal + [0.0, 0.0, 0.05])[None], goal[None])
+    td_plain, td_shaped = plain.current_state(), shaped.current_state()
+    for _ in range(6):
+        r_plain = plain.step(hold(td_plain))["next"]["reward"][0, 0].item()
+        out = shaped.step(hold(td_shaped))["next"]
+        d = shaped.distances()[1][0]
+        assert out["reward"][0, 0].item() - r_plain == pytest.approx(w * (last - d), abs=1e-9)
+        extra.append(out["reward"][0, 0].item() - r_plain)
+        last = d
+        td_plain, td_shaped = plain.current_state(), shaped.current_state()
+    assert sum(extra) == pytest.approx(w * (0.05 - last), abs=1e-9) and sum(extra) > 0.1 * w * 0.05  # it fell
+    # the arm at rest away from the block: the block only settles on the table (< 1 µm), the term pays ≈ nothing
+    env = BlockEnv(1, seed=6, dtype=torch.float64, c2g_progress=w)
+    base = BlockEnv(1, seed=6, dtype=torch.float64)
+    for e in (env, base):
+        e.reset()
+    assert env.step(hold(env.current_state()))["next"]["reward"][0, 0].item() == pytest.approx(
+        base.step(hold(base.current_state()))["next"]["reward"][0, 0].item(), abs=w * 1e-6
+    )
+    with pytest.raises(ValueError, match="c2g_progress"):
+        BlockEnv(1, c2g_progress=-1.0)
+
+
 def test_block_success_need_not_end_the_episode() -> None:
     """``terminate_on_success=False``: the block on the goal keeps the episode running and paying ≈ 5 per agent step
     (the default ends it there, with nothing more to earn)."""

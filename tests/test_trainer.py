@@ -140,6 +140,8 @@ def test_a_task_env_option_of_the_task_class_is_accepted():
     validate_train_config(compose_config("train", overrides))
     with pytest.raises(ConfigError, match=r"task\.env_kwargs\.h2c_scale"):
         validate_train_config(compose_config("train", ["task=block", "+task.env_kwargs.h2c_scale=-1"]))
+    with pytest.raises(ConfigError, match=r"task\.env_kwargs\.c2g_scale"):
+        validate_train_config(compose_config("train", ["task=block", "+task.env_kwargs.c2g_scale=0"]))
 
 
 def test_resume_with_a_changed_config_names_the_field(runs):

@@ -15,6 +15,7 @@ events, terminations): none of them fell within float32 noise of its threshold i
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 
@@ -360,6 +361,31 @@ def test_block_pushing_matches_mujoco_c(warp_block: WarpBlockEnv) -> None:
     torch.testing.assert_close(rw["next", "reward"].double().sum((1, 2)), rc["next", "reward"].sum((1, 2)), rtol=0.05, atol=1e-3)
     for key in ("collision", "collision_count"):  # the hand on the block is an allowed contact on both
         assert not rc["next", "safety", key].any() and not rw["next", "safety", key].any(), key
+
+
+def test_block_progress_term_as_the_c_env(warp_block: WarpBlockEnv) -> None:
+    """``c2g_progress``: the block dropped 5 cm above its goal falls towards it; per tick the reward exceeds eq. 7's by
+    ``w`` times the distance gained (MuJoCo Warp's own distances, float32), as in the C env."""
+    w, plain = 100.0, warp_block.reward_config
+    warp_block.reset()
+    ids = torch.arange(N)
+    goal = warp_block.goal_position.clone()
+    warp_block.set_task(ids, goal + torch.tensor([0.0, 0.0, 0.05], device=goal.device), goal)
+    try:
+        warp_block.reward_config = dataclasses.replace(plain, c2g_progress=w)
+        last, gained = torch.full((N,), 0.05, dtype=torch.float64), torch.zeros(N, dtype=torch.float64)
+        for _ in range(6):
+            td = warp_block.current_state()
+            td["action"] = td["robot", "bias"].clone()
+            reward = warp_block.step(td)["next", "reward"][:, 0].double().cpu()
+            d_h2c, d_c2g = (d.double().cpu() for d in warp_block.distances())
+            eq7 = torch.as_tensor(block_task.block_reward(d_h2c.numpy(), d_c2g.numpy())) / warp_block.ticks_per_agent_step
+            torch.testing.assert_close(reward - eq7, w * (last - d_c2g), rtol=0, atol=2e-4)
+            gained += last - d_c2g
+            last = d_c2g
+        assert (gained > 0.005).all()  # the blocks fell
+    finally:
+        warp_block.reward_config = plain
 
 
 # ---- door opening ----------------------------------------------------------------------------------------------

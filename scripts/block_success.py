@@ -1,0 +1,99 @@
+"""Where block-pushing policies leave the block: its distance to the goal over the evaluation episodes.
+
+For each checkpoint, runs evaluation episodes (the evaluation protocol's env and seeds, deterministic policy) and
+records per agent step the block → goal distance, the hand → block distance and how far the block has moved from
+its start. Prints per checkpoint:
+
+* ``success_share``: episodes whose block centre is within :data:`envs.block.GOAL_TOLERANCE` of the goal at the
+  episode's last step (an episode ended early by a safety event counts where it ended);
+* ``ever_at_goal_share``: episodes whose block was within the tolerance at some step;
+* ``moved_share``: episodes whose block moved more than 2 cm from its start;
+* ``early_end_share``: episodes ended before the time limit (collisions and joint-limit events; success too when the
+  run's task terminates on it);
+* ``final_c2g_m`` quartiles and ``start_c2g_m`` median.
+
+    python scripts/block_success.py results/b367_block_opts/block/rmp_vices/seed0 --episodes 100
+
+Last line: one JSON object with those numbers per checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from envs.block import GOAL_TOLERANCE
+from trainers.checkpoint import load_checkpoint
+from trainers.evaluate import _eval_env, _seed_episodes, load_policy
+
+#: A block that moved less than this from its start was not pushed, m.
+MOVED = 0.02
+
+
+def block_trace(path: str, episodes: int, seed: int = 12345) -> dict[str, np.ndarray]:
+    """``c2g [E, T]``, ``h2c [E, T]``, ``moved [E, T]`` (m) per agent step, ``alive [E, T]`` and ``start_c2g [E]``."""
+    state = load_checkpoint(path)
+    cfg, actor = load_policy(state)
+    steps = int(cfg.env.episode_steps)
+    env = _eval_env(cfg, state, episodes, steps)
+    base = env.base_env
+    _seed_episodes(env, seed, 0)
+    c2g, h2c, moved, alive = (np.zeros((episodes, steps)) for _ in range(4))
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        start = base.block_start.copy()
+        start_c2g = np.linalg.norm(base.goal_position - start, axis=1)
+        running = np.ones(episodes, dtype=bool)
+        for t in range(steps):
+            td = env.step(actor(td))
+            d_h2c, d_c2g = base.distances()
+            # an env whose episode ended is reset by the next step: keep its last values
+            c2g[:, t] = np.where(running, d_c2g, c2g[:, t - 1] if t else d_c2g)
+            h2c[:, t] = np.where(running, d_h2c, h2c[:, t - 1] if t else d_h2c)
+            shift = np.linalg.norm(base.block_position - start, axis=1)
+            moved[:, t] = np.where(running, shift, moved[:, t - 1] if t else shift)
+            alive[:, t] = running
+            running &= ~td.get(("next", "done"))[:, 0].numpy()
+            td = td.get("next")
+            if not running.any():
+                break
+    env.close()
+    return {"c2g": c2g, "h2c": h2c, "moved": moved, "alive": alive.astype(bool), "start_c2g": start_c2g}
+
+
+def summarise(trace: dict[str, np.ndarray], tolerance: float = GOAL_TOLERANCE) -> dict[str, float | list[float]]:
+    """The shares and quartiles of the module docstring from :func:`block_trace`'s arrays."""
+    alive, c2g, moved = trace["alive"], trace["c2g"], trace["moved"]
+    last = alive.sum(1) - 1
+    rows = np.arange(len(last))
+    final = c2g[rows, last]
+    ever = np.where(alive, c2g, np.inf).min(1) < tolerance
+    return {
+        "success_share": float((final < tolerance).mean()),
+        "ever_at_goal_share": float(ever.mean()),
+        "moved_share": float((np.where(alive, moved, 0.0).max(1) > MOVED).mean()),
+        "early_end_share": float((last < alive.shape[1] - 1).mean()),
+        "final_c2g_m": np.quantile(final, [0.25, 0.5, 0.75]).round(4).tolist(),
+        "start_c2g_m": float(np.median(trace["start_c2g"])),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoints", nargs="+")
+    parser.add_argument("--episodes", type=int, default=100)
+    args = parser.parse_args()
+    report: dict[str, object] = {}
+    for path in args.checkpoints:
+        summary = summarise(block_trace(path, args.episodes))
+        print(path, summary)
+        report[path] = summary
+    print(json.dumps(report))
+
+
+if __name__ == "__main__":
+    main()
