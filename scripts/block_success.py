@@ -10,6 +10,8 @@ its start. Prints per checkpoint:
 * ``moved_share``: episodes whose block moved more than 2 cm from its start;
 * ``early_end_share``: episodes ended before the time limit (collisions and joint-limit events; success too when the
   run's task terminates on it);
+* ``push_alignment_median``: over the moved blocks, the median cosine between the block's displacement and the
+  start → goal direction (1: straight at the goal, 0: sideways);
 * ``final_c2g_m`` quartiles and ``start_c2g_m`` median.
 
     python scripts/block_success.py results/b367_block_opts/block/rmp_vices/seed0 --episodes 100
@@ -35,7 +37,8 @@ MOVED = 0.02
 
 
 def block_trace(path: str, episodes: int, seed: int = 12345) -> dict[str, np.ndarray]:
-    """``c2g [E, T]``, ``h2c [E, T]``, ``moved [E, T]`` (m) per agent step, ``alive [E, T]`` and ``start_c2g [E]``."""
+    """``c2g [E, T]``, ``h2c [E, T]``, ``moved [E, T]`` (m) per agent step, ``alive [E, T]``, ``start_c2g [E]`` and
+    the block's displacement ``shift [E, 3]`` and the start → goal vector ``to_goal [E, 3]`` at each episode's end."""
     state = load_checkpoint(path)
     cfg, actor = load_policy(state)
     steps = int(cfg.env.episode_steps)
@@ -46,7 +49,9 @@ def block_trace(path: str, episodes: int, seed: int = 12345) -> dict[str, np.nda
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.reset()
         start = base.block_start.copy()
-        start_c2g = np.linalg.norm(base.goal_position - start, axis=1)
+        to_goal = base.goal_position - start
+        start_c2g = np.linalg.norm(to_goal, axis=1)
+        shift_end = np.zeros_like(start)
         running = np.ones(episodes, dtype=bool)
         for t in range(steps):
             td = env.step(actor(td))
@@ -57,12 +62,21 @@ def block_trace(path: str, episodes: int, seed: int = 12345) -> dict[str, np.nda
             shift = np.linalg.norm(base.block_position - start, axis=1)
             moved[:, t] = np.where(running, shift, moved[:, t - 1] if t else shift)
             alive[:, t] = running
+            shift_end[running] = (base.block_position - start)[running]
             running &= ~td.get(("next", "done"))[:, 0].numpy()
             td = td.get("next")
             if not running.any():
                 break
     env.close()
-    return {"c2g": c2g, "h2c": h2c, "moved": moved, "alive": alive.astype(bool), "start_c2g": start_c2g}
+    return {
+        "c2g": c2g,
+        "h2c": h2c,
+        "moved": moved,
+        "alive": alive.astype(bool),
+        "start_c2g": start_c2g,
+        "shift": shift_end,
+        "to_goal": to_goal,
+    }
 
 
 def summarise(trace: dict[str, np.ndarray], tolerance: float = GOAL_TOLERANCE) -> dict[str, float | list[float]]:
@@ -72,11 +86,15 @@ def summarise(trace: dict[str, np.ndarray], tolerance: float = GOAL_TOLERANCE) -
     rows = np.arange(len(last))
     final = c2g[rows, last]
     ever = np.where(alive, c2g, np.inf).min(1) < tolerance
+    shift, to_goal = trace["shift"][:, :2], trace["to_goal"][:, :2]  # on the table: x, y
+    pushed = np.linalg.norm(shift, axis=1) > MOVED
+    cosine = np.einsum("ni,ni->n", shift, to_goal) / np.maximum(np.linalg.norm(shift, axis=1) * np.linalg.norm(to_goal, axis=1), 1e-12)
     return {
         "success_share": float((final < tolerance).mean()),
         "ever_at_goal_share": float(ever.mean()),
         "moved_share": float((np.where(alive, moved, 0.0).max(1) > MOVED).mean()),
         "early_end_share": float((last < alive.shape[1] - 1).mean()),
+        "push_alignment_median": float(np.median(cosine[pushed])) if pushed.any() else float("nan"),
         "final_c2g_m": np.quantile(final, [0.25, 0.5, 0.75]).round(4).tolist(),
         "start_c2g_m": float(np.median(trace["start_c2g"])),
     }
