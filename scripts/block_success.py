@@ -21,16 +21,10 @@ Last line: one JSON object with those numbers per checkpoint.
 
 from __future__ import annotations
 
-import argparse
-import json
-
 import numpy as np
-import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from protocol_rollout import protocol_rollout, report_checkpoints
 
 from envs.block import GOAL_TOLERANCE
-from trainers.checkpoint import load_checkpoint
-from trainers.evaluate import _eval_env, _seed_episodes, load_policy
 
 #: A block that moved less than this from its start was not pushed, m.
 MOVED = 0.02
@@ -39,41 +33,27 @@ MOVED = 0.02
 def block_trace(path: str, episodes: int, seed: int = 12345) -> dict[str, np.ndarray]:
     """``c2g [E, T]``, ``h2c [E, T]``, ``moved [E, T]`` (m) per agent step, ``alive [E, T]``, ``start_c2g [E]`` and
     the block's displacement ``shift [E, 3]`` and the start → goal vector ``to_goal [E, 3]`` at each episode's end."""
-    state = load_checkpoint(path)
-    cfg, actor = load_policy(state)
-    steps = int(cfg.env.episode_steps)
-    env = _eval_env(cfg, state, episodes, steps)
-    base = env.base_env
-    _seed_episodes(env, seed, 0)
-    c2g, h2c, moved, alive = (np.zeros((episodes, steps)) for _ in range(4))
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.reset()
-        start = base.block_start.copy()
-        to_goal = base.goal_position - start
-        start_c2g = np.linalg.norm(to_goal, axis=1)
-        shift_end = np.zeros_like(start)
-        running = np.ones(episodes, dtype=bool)
-        for t in range(steps):
-            td = env.step(actor(td))
-            d_h2c, d_c2g = base.distances()
-            # an env whose episode ended is reset by the next step: keep its last values
-            c2g[:, t] = np.where(running, d_c2g, c2g[:, t - 1] if t else d_c2g)
-            h2c[:, t] = np.where(running, d_h2c, h2c[:, t - 1] if t else d_h2c)
-            shift = np.linalg.norm(base.block_position - start, axis=1)
-            moved[:, t] = np.where(running, shift, moved[:, t - 1] if t else shift)
-            alive[:, t] = running
-            shift_end[running] = (base.block_position - start)[running]
-            running &= ~td.get(("next", "done"))[:, 0].numpy()
-            td = td.get("next")
-            if not running.any():
-                break
-    env.close()
+    for t, base, running in protocol_rollout(path, episodes, seed):
+        if t < 0:
+            steps = base.max_ticks // base.ticks_per_agent_step
+            c2g, h2c, moved, alive = (np.zeros((episodes, steps)) for _ in range(4))
+            start = base.block_start.copy()
+            to_goal = base.goal_position - start
+            shift_end = np.zeros_like(start)
+            continue
+        d_h2c, d_c2g = base.distances()
+        offset = base.block_position - start
+        # an env whose episode ended is reset by the next step: keep its last values
+        for trace, now in ((c2g, d_c2g), (h2c, d_h2c), (moved, np.linalg.norm(offset, axis=1))):
+            trace[:, t] = np.where(running, now, trace[:, t - 1] if t else now)
+        alive[:, t] = running
+        shift_end[running] = offset[running]
     return {
         "c2g": c2g,
         "h2c": h2c,
         "moved": moved,
         "alive": alive.astype(bool),
-        "start_c2g": start_c2g,
+        "start_c2g": np.linalg.norm(to_goal, axis=1),
         "shift": shift_end,
         "to_goal": to_goal,
     }
@@ -101,16 +81,7 @@ def summarise(trace: dict[str, np.ndarray], tolerance: float = GOAL_TOLERANCE) -
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("checkpoints", nargs="+")
-    parser.add_argument("--episodes", type=int, default=100)
-    args = parser.parse_args()
-    report: dict[str, object] = {}
-    for path in args.checkpoints:
-        summary = summarise(block_trace(path, args.episodes))
-        print(path, summary)
-        report[path] = summary
-    print(json.dumps(report))
+    report_checkpoints(__doc__.splitlines()[0], lambda path, n: summarise(block_trace(path, n)), 100)
 
 
 if __name__ == "__main__":

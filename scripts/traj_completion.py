@@ -13,40 +13,23 @@ Last line: one JSON object with those numbers per checkpoint.
 
 from __future__ import annotations
 
-import argparse
-import json
-
 import numpy as np
-import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from protocol_rollout import protocol_rollout, report_checkpoints
 
 from envs.traj import N_VIA
-from trainers.checkpoint import load_checkpoint
-from trainers.evaluate import _eval_env, _seed_episodes, load_policy
 
 
 def traj_trace(path: str, episodes: int, seed: int = 12345) -> dict[str, np.ndarray]:
     """``visited [E, T]`` and ``distance [E, T]`` (m) per agent step, and ``alive [E, T]``."""
-    state = load_checkpoint(path)
-    cfg, actor = load_policy(state)
-    steps = int(cfg.env.episode_steps)
-    env = _eval_env(cfg, state, episodes, steps)
-    base = env.base_env
-    _seed_episodes(env, seed, 0)
-    visited, distance, alive = (np.zeros((episodes, steps)) for _ in range(3))
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        td = env.reset()
-        running = np.ones(episodes, dtype=bool)
-        for t in range(steps):
-            td = env.step(actor(td))
-            visited[:, t] = base.visited.sum(1)
-            distance[:, t] = base.distance_to_current()
-            alive[:, t] = running
-            running &= ~td.get(("next", "done"))[:, 0].numpy()
-            td = td.get("next")
-            if not running.any():
-                break
-    env.close()
+    visited = distance = alive = None
+    for t, base, running in protocol_rollout(path, episodes, seed):
+        if t < 0:
+            steps = base.max_ticks // base.ticks_per_agent_step
+            visited, distance, alive = (np.zeros((episodes, steps)) for _ in range(3))
+            continue
+        visited[:, t] = base.visited.sum(1)
+        distance[:, t] = base.distance_to_current()
+        alive[:, t] = running
     return {"visited": visited, "distance": distance, "alive": alive.astype(bool)}
 
 
@@ -78,16 +61,9 @@ def hover_and_complete_returns(steps: int = 1024, scale: float = 30.0, gain: flo
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("checkpoints", nargs="+")
-    parser.add_argument("--episodes", type=int, default=20)
-    args = parser.parse_args()
-    report: dict[str, object] = {"reward_arithmetic": hover_and_complete_returns()}
-    for path in args.checkpoints:
-        summary = summarise(traj_trace(path, args.episodes))
-        print(path, summary)
-        report[path] = summary
-    print(json.dumps(report))
+    report_checkpoints(
+        __doc__.splitlines()[0], lambda path, n: summarise(traj_trace(path, n)), 20, {"reward_arithmetic": hover_and_complete_returns()}
+    )
 
 
 if __name__ == "__main__":
