@@ -34,6 +34,8 @@ TINY = ["env.compile_tree=false", "env.num_envs=2", "env.episode_steps=6", "env.
 TINY += ["collector.frames_per_batch=8", "collector.batches=2"]
 TINY += ["loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
 EVAL = ["episodes=5", "num_envs=2", "episode_steps=4", "seed=3"]
+#: How Table I labels the tiny runs: their 6-step episodes are not the trainer's default length.
+TINY_VARIANT = "episode: 6 steps"
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +61,8 @@ def test_table_i_and_episodes(evaluated):
         episodes = list(csv.DictReader(f))
     with (out_dir / "table_i.csv").open() as f:
         table = {row["controller"]: row for row in csv.DictReader(f)}
-    assert sorted(table) == ["rmp_vices", "vices"]
+    assert sorted(table) == [f"rmp_vices [{TINY_VARIANT}]", f"vices [{TINY_VARIANT}]"]
+    table = {label.split(" [")[0]: row for label, row in table.items()}
     for controller, row in table.items():
         mine = [e for e in episodes if e["controller"] == controller]
         assert len(mine) == 5 and int(row["episodes"]) == 5 and int(row["runs"]) == 1 and row["task"] == "traj"
@@ -73,7 +76,8 @@ def test_table_i_and_episodes(evaluated):
         assert all(1 <= int(e["length"]) <= 4 for e in mine)
     assert set(table["vices"]) == set(TABLE_COLUMNS)  # the default table has no collision kinds
     md = (out_dir / "table_i.md").read_text()
-    assert "| VICES | traj-follow |" in md and "| RMP-VICES | traj-follow |" in md and " ± " in md
+    assert f"| VICES [{TINY_VARIANT}] | traj-follow |" in md and f"| RMP-VICES [{TINY_VARIANT}] | traj-follow |" in md
+    assert " ± " in md
     for name in ("collision_forces.png", "training_curves.png"):
         data = (out_dir / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, name
@@ -454,3 +458,11 @@ def test_runs_trained_with_task_options_get_their_own_table_row():
     # and the figures of the default rows leave it out
     trees = {"block": evaluate_module.task_default_tree("block")}
     assert [evaluate_module.is_default_row(r, trees) for r in results] == [True, False]
+    # a run with another episode length is evaluated on episodes of that length: another row, never a default one
+    short = _tree_fields(compose_config("train", ["task=block", "controller=vices", *options, "env.episode_steps=256"]))
+    assert short["variant"] == "task: h2c_scale=5, terminate_on_success=False, episode: 256 steps"
+    results.append(_fake_result("block", "vices", frames, [], seed=2, **short))
+    assert len({row["controller"] for row in table_rows(results)}) == 3
+    assert not evaluate_module.is_default_row(results[-1], trees)
+    paper = _tree_fields(compose_config("train", ["task=block", "controller=vices", "env.episode_steps=1024"]))
+    assert paper["variant"] == ""  # the trainer's default length, spelled out, is the default row

@@ -47,6 +47,8 @@ from trainers.ppo import PPOTrainer, check_resumable
 TINY = ["env.compile_tree=false", "env.num_envs=2", "env.episode_steps=4", "env.ticks=2", "collector.frames_per_batch=8"]
 TINY += ["collector.batches=2", "loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
 EVAL = {"episodes": 2, "episode_steps": 2, "num_envs": 2, "seed": 5}
+#: How a row label names the tiny runs' 4-step episodes (not the trainer's default length), after any tree variant.
+TINY_EPISODE = "episode: 4 steps"
 
 
 @pytest.fixture(scope="module")
@@ -191,7 +193,7 @@ def test_resuming_checks_the_task_tree_options_through_the_pinned_tree(runs):
 
 def test_the_evaluation_cache_is_keyed_by_the_tree(runs, monkeypatch):
     first = cached_evaluate_checkpoint(runs["rmp"], **EVAL)
-    assert json.loads(first.tree_options) == tree_config.DEFAULT_TREE_OPTIONS and first.variant == ""
+    assert json.loads(first.tree_options) == tree_config.DEFAULT_TREE_OPTIONS and first.variant == TINY_EPISODE
     (cache,) = (runs["rmp"] / "evaluation").glob("result_last_*_s5_*.npz")
 
     def refuse(*args, **kwargs):
@@ -220,7 +222,7 @@ def test_the_evaluation_cache_is_keyed_by_the_tree(runs, monkeypatch):
     assert json.loads(str(data.pop("tree_options"))) is None
     np.savez(vices_cache, **data)
     monkeypatch.setattr(evaluate_module, "evaluate_checkpoint", refuse)
-    assert cached_evaluate_checkpoint(runs["vices"], **EVAL).variant == ""
+    assert cached_evaluate_checkpoint(runs["vices"], **EVAL).variant == TINY_EPISODE
 
 
 def test_tree_variant_labels_and_table_rows_keep_trees_apart(tmp_path):
@@ -270,7 +272,7 @@ def test_a_policy_deploys_under_another_tree_and_the_result_names_it(runs):
     }  # the other options stay the run's own
     assert state["cfg"]["controller"]["kwargs"]["tree_options"]["joint_limit"]["nu_b"] != 7.0  # not mutated
     result = evaluate_module.evaluate_checkpoint(runs["rmp"], **EVAL, tree_options={"joint_limit": joint_limit})
-    assert result.variant == "joint_limit.nu_b=7" and json.loads(result.tree_options)["joint_limit"]["nu_b"] == 7.0
+    assert result.variant == f"joint_limit.nu_b=7, {TINY_EPISODE}" and json.loads(result.tree_options)["joint_limit"]["nu_b"] == 7.0
     with pytest.raises(ConfigError, match=r"tree_options\.no_such_leaf"):
         with_deployed_tree(state, {"no_such_leaf": 1})
     with pytest.raises(ConfigError, match="rmp_vices run.*'vices'"):

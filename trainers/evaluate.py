@@ -295,18 +295,27 @@ def with_deployed_tree(state: dict, tree_options: Mapping[str, Any]) -> dict:
 TASK_OPTIONS_LABEL = "task: "
 #: How a row label names the arm of a run trained on another arm than the default one (:func:`_tree_fields`).
 ROBOT_LABEL = "robot: "
+#: How a row label names the episode length of a run trained with another one than the trainer's default.
+EPISODE_LABEL = "episode: "
 
 
 def _default_task(variant: str) -> bool:
-    """Whether a result's ``variant`` leaves the task as it is by default: the default arm and no task options."""
-    return TASK_OPTIONS_LABEL not in variant and ROBOT_LABEL not in variant
+    """Whether a result's ``variant`` leaves the task as it is by default: the default arm, the default episode length
+    and no task options."""
+    return all(label not in variant for label in (TASK_OPTIONS_LABEL, ROBOT_LABEL, EPISODE_LABEL))
+
+
+def default_episode_steps(config_dir: str | Path | None = None) -> int:
+    """The trainer's default ``env.episode_steps`` (``configs/train.yaml``: the paper's 1024 agent steps)."""
+    return int(OmegaConf.load(Path(config_dir or CONFIG_DIR) / "train.yaml").env.episode_steps)
 
 
 def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     """``tree_options`` (sorted JSON) and ``variant`` of :class:`EvalResult` for a run config: how its tree differs from
     the default, then the arm if it is not the default one (``robot``), then the task options it was trained with
     (``task.env_kwargs``: another reward or episode end is another row of Table I, never pooled with the task's
-    default; so is another arm)."""
+    default; so is another arm), then the episode length if it is not the trainer's default (``episode``: the
+    protocol evaluates a run on episodes of its own length, so runs of different lengths are different rows)."""
     options = run_tree_options(cfg)
     canonical = None if options is None else canonical_tree_options(options)
     given = cfg.task.get("env_kwargs", None)
@@ -315,7 +324,9 @@ def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     robot = robot_name(cfg)
     robot_label = f"{ROBOT_LABEL}{robot}" if robot != DEFAULT_ROBOT else ""
     task_part = f"{TASK_OPTIONS_LABEL}{task_label}" if task_label else ""
-    variant = ", ".join(part for part in (tree_variant(options), robot_label, task_part) if part)
+    steps = int(cfg.env.episode_steps)
+    episode_part = f"{EPISODE_LABEL}{steps} steps" if steps != default_episode_steps() else ""
+    variant = ", ".join(part for part in (tree_variant(options), robot_label, task_part, episode_part) if part)
     return {"tree_options": json.dumps(canonical, sort_keys=True), "variant": variant}
 
 
