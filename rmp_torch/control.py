@@ -196,6 +196,8 @@ class RMPVICESController(VICESCommandController):
         learn_metric: the action is ``[*B, 25]``: the 12-D VICES command, then the attractor metrics' Cholesky
             parameters (6 + 6) and the collision-metric scale (1) of :func:`rmp_torch.metric.scale_metric_action`
             (bounds ``metric_scales``); the metrics are part of the held command.
+        metric_shape_only: with ``learn_metric``, attractor metrics of unit determinant and the collision dampers'
+            own weight (:func:`rmp_torch.metric.scale_metric_action` ``shape_only``).
         compile_tree: evaluate the tree through ``torch.compile`` (:meth:`RMPTree.compile_core`).
         scales: :class:`VICESCommandController`'s.
     """
@@ -208,12 +210,18 @@ class RMPVICESController(VICESCommandController):
         tree_config: RMPVICESTreeConfig | Mapping | None = None,
         learn_metric: bool = False,
         metric_scales: tuple[float, float, float] = (DIAGONAL_SCALE, OFF_DIAGONAL_SCALE, COLLISION_SCALE),
+        metric_shape_only: bool = False,
         compile_tree: bool = False,
         **scales: float | tuple[float, float],
     ) -> None:
         super().__init__(robot, **scales)
+        if not isinstance(metric_shape_only, bool):
+            raise ValueError(f"metric_shape_only must be true or false, got {metric_shape_only!r}")
+        if metric_shape_only and not learn_metric:
+            raise ValueError("metric_shape_only=True needs learn_metric=True (there is no learned metric to normalise)")
         self.learn_metric = bool(learn_metric)
         self.metric_scales = tuple(float(v) for v in metric_scales)
+        self.metric_shape_only = metric_shape_only
         if self.learn_metric:
             self.action_size = VICES_ACTION_SIZE + METRIC_ACTION_SIZE
             self.command_names = GOAL_NAMES + METRIC_NAMES
@@ -234,7 +242,10 @@ class RMPVICESController(VICESCommandController):
         if not self.learn_metric:
             return super().command(action, state)
         command = super().command(action[..., :VICES_ACTION_SIZE], state)
-        command.update(scale_metric_action(action[..., VICES_ACTION_SIZE:].to(state["q"].dtype), *self.metric_scales).as_context())
+        metric = scale_metric_action(
+            action[..., VICES_ACTION_SIZE:].to(state["q"].dtype), *self.metric_scales, shape_only=self.metric_shape_only
+        )
+        command.update(metric.as_context())
         return command
 
     def torques(self, state: Mapping[str, Tensor], command: Mapping[str, Tensor]) -> Tensor:

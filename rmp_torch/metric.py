@@ -18,6 +18,12 @@ with ``a`` clipped to ``[−1, 1]`` the diagonal of ``L`` is ``≥ exp(−s_d)``
 bounded by ``s_o``, so ``L`` is invertible with ``σ_min(L) ≥ det L / σ_max(L)² > 0`` and ``M`` is SPD
 with a uniformly bounded condition number; an ``ε`` would only break the exact identity at ``a = 0``.
 
+Shape only (``shape_only=True``): each factor's log-diagonal is centred, ``diag(L) = exp(s_d (a[0:3] − mean a[0:3]))``,
+so ``det L = 1`` and ``det M = 1``, and the collision scale is 1 whatever ``a[12]`` says.  The agent then chooses only the
+attractors' *shape* (which directions it holds stiffly, relative to the others), not their overall weight against the
+safety leaves nor the collision dampers' weight: it cannot buy reward by turning the safety behaviours down.  The
+action keeps its 13 entries (``a[12]`` is read and ignored) so the layout is the same for both kinds.
+
 Default bounds (``s_d = ln 3``, ``s_o = 0.5``, ``s_c = ln 10``): each diagonal entry of ``L`` in
 ``[1/3, 3]`` (a metric eigenvalue range of roughly ``[1/9, 9]`` along the axes), off-diagonals in
 ``[−0.5, 0.5]``, collision scale in ``[0.1, 10]``.  Parameters outside ``[−1, 1]`` are clipped
@@ -93,20 +99,35 @@ def spd_metric(params: Tensor, diagonal_scale: float = DIAGONAL_SCALE, off_diago
     return factor @ factor.transpose(-1, -2)
 
 
+def unit_determinant_params(params: Tensor) -> Tensor:
+    """``params [*B, 6]`` of :func:`cholesky_factor` with the log-diagonal ``params[..., 0:3]`` centred (mean 0), so
+    the factor they give has determinant 1 for any diagonal scale; the off-diagonals are unchanged, and ``0`` stays
+    exactly ``0``."""
+    diagonal = params[..., 0:3]
+    return torch.cat((diagonal - diagonal.mean(dim=-1, keepdim=True), params[..., 3:6]), dim=-1)
+
+
 def scale_metric_action(
     action: Tensor,
     diagonal_scale: float = DIAGONAL_SCALE,
     off_diagonal_scale: float = OFF_DIAGONAL_SCALE,
     collision_scale: float = COLLISION_SCALE,
+    shape_only: bool = False,
 ) -> MetricCommand:
     """The metric part of the agent's action, ``action [*B, 13]`` in ``[−1, 1]`` (clipped) → :class:`MetricCommand`.
 
+    ``shape_only``: attractor metrics of determinant 1 and a collision scale of 1 (the module docstring).
     Raises ``ValueError`` naming ``'metric action'`` for a wrong trailing size or NaN/inf entries.
     """
     check_tensor("metric action", action, (METRIC_ACTION_SIZE,))
     a = torch.clamp(action, -1.0, 1.0)
+    position, rotation = a[..., 0:CHOLESKY_SIZE], a[..., CHOLESKY_SIZE : 2 * CHOLESKY_SIZE]
+    collision = a[..., 2 * CHOLESKY_SIZE]
+    if shape_only:
+        position, rotation = unit_determinant_params(position), unit_determinant_params(rotation)
+        collision = torch.zeros_like(collision)  # exp(0) = 1: the dampers keep their own weight
     return MetricCommand(
-        metric_position=spd_metric(a[..., 0:CHOLESKY_SIZE], diagonal_scale, off_diagonal_scale),
-        metric_rotation=spd_metric(a[..., CHOLESKY_SIZE : 2 * CHOLESKY_SIZE], diagonal_scale, off_diagonal_scale),
-        collision_metric_scale=torch.exp(collision_scale * a[..., 2 * CHOLESKY_SIZE]),
+        metric_position=spd_metric(position, diagonal_scale, off_diagonal_scale),
+        metric_rotation=spd_metric(rotation, diagonal_scale, off_diagonal_scale),
+        collision_metric_scale=torch.exp(collision_scale * collision),
     )

@@ -284,6 +284,9 @@ class RMPVICESTransform(ControllerTransform):
             option dict applied over :data:`DEFAULT_TREE_OPTIONS` per top-level option.
         learn_metric: take the metric parameters as part of the action (default ``False``: 12-D action).
         metric_scales: ``(diagonal, off-diagonal, collision)`` bounds of :mod:`rmp_torch.metric`.
+        metric_shape_only: with ``learn_metric``, the learned attractor metrics have determinant 1 and the collision
+            scale is 1 (shape only: the agent cannot weaken the safety leaves against the attractors;
+            :func:`rmp_torch.metric.scale_metric_action`).
         compile_tree: evaluate the tree through ``torch.compile`` (:meth:`RMPTree.compile_core`; ~2× faster
             per control tick at N = 64 on CPU, BENCHMARKS.md; each new batch size compiles once, seconds).
             Modifies a given ``tree`` in place.  Default ``False`` (eager: no start-up cost).
@@ -300,11 +303,12 @@ class RMPVICESTransform(ControllerTransform):
         tree_options: RMPVICESTreeConfig | dict | None = None,
         learn_metric: bool = False,
         metric_scales: tuple[float, float, float] = (DIAGONAL_SCALE, OFF_DIAGONAL_SCALE, COLLISION_SCALE),
+        metric_shape_only: bool = False,
         compile_tree: bool = False,
         **kwargs: object,
     ) -> None:
         options = {"tree": tree, "tree_config": tree_options, "learn_metric": learn_metric, "metric_scales": metric_scales}
-        options["compile_tree"] = compile_tree
+        options.update(metric_shape_only=metric_shape_only, compile_tree=compile_tree)
         if kwargs.get("controller") is not None:  # a ready controller carries its own tree
             options = {}
         super().__init__(robot, **options, **kwargs)
@@ -320,6 +324,10 @@ class RMPVICESTransform(ControllerTransform):
     @property
     def metric_scales(self) -> tuple[float, ...]:
         return self.controller.metric_scales
+
+    @property
+    def metric_shape_only(self) -> bool:
+        return self.controller.metric_shape_only
 
 
 class InverseDynamicsTransform(ControllerTransform):

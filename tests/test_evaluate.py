@@ -466,3 +466,10 @@ def test_runs_trained_with_task_options_get_their_own_table_row():
     assert not evaluate_module.is_default_row(results[-1], trees)
     paper = _tree_fields(compose_config("train", ["task=block", "controller=vices", "env.episode_steps=1024"]))
     assert paper["variant"] == ""  # the trainer's default length, spelled out, is the default row
+    # a learned metric kept to its shape is another row than the full learned metric
+    for controller, group in (("rmp_vices_metric_action", "kwargs"), ("rmp_vices_metric_grad", "policy")):
+        full = _tree_fields(compose_config("train", ["task=door", f"controller={controller}"]))
+        shape = _tree_fields(
+            compose_config("train", ["task=door", f"controller={controller}", f"+controller.{group}.metric_shape_only=true"])
+        )
+        assert shape["variant"] == ", ".join(part for part in ("metric shape only", full["variant"]) if part)

@@ -33,6 +33,7 @@ from rmp_torch.transforms import CLIPPED_KEY, GOAL_KEYS, AgentRateTransform, Inv
 from rmp_torch.tree import leaf_blocks
 from trainers.structured import (
     METRIC_KEY,
+    POLICY_IN_KEYS,
     MetricShapedNormal,
     StructuredRMPPolicy,
     make_structured_actor,
@@ -86,6 +87,46 @@ def test_metric_parameters_identity_at_zero_and_numpy_cholesky() -> None:
     assert bool((eig > 1e-3).all()) and bool((eig < 20).all())
     with pytest.raises(ValueError, match="metric action"):
         scale_metric_action(torch.zeros(2, 12, dtype=DT))
+
+
+def test_shape_only_metrics_have_unit_determinant_and_the_dampers_keep_their_weight() -> None:
+    a = torch.tensor(np.random.default_rng(3).uniform(-1.5, 1.5, (64, 13)))
+    shape = scale_metric_action(a, shape_only=True)
+    for metric in (shape.metric_position, shape.metric_rotation):
+        torch.testing.assert_close(torch.linalg.det(metric), torch.ones(64, dtype=DT), rtol=1e-12, atol=1e-12)
+        assert bool((torch.linalg.eigvalsh(metric) > 0).all())
+    assert torch.equal(shape.collision_metric_scale, torch.ones(64, dtype=DT))  # whatever a[12] says
+    # the oracle: with no off-diagonals the shape-only metric is the full one divided by det^(1/3)
+    diagonal = a.clone()
+    diagonal[:, 3:6] = diagonal[:, 9:12] = 0.0
+    full = scale_metric_action(diagonal).metric_position
+    expected = full / torch.linalg.det(full)[:, None, None] ** (1 / 3)
+    torch.testing.assert_close(scale_metric_action(diagonal, shape_only=True).metric_position, expected, rtol=1e-12, atol=1e-12)
+    # with off-diagonals: the numpy Cholesky of the centred log-diagonal
+    clipped = np.clip(a.numpy(), -1, 1)
+    for i in range(4):
+        centred = clipped[i, 6:12].copy()
+        centred[0:3] -= centred[0:3].mean()
+        # centred entries reach ±2: halved, with the scales doubled, they pass numpy_metric's clip to [−1, 1] unchanged
+        half = numpy_metric(centred / 2, sd=2 * DIAGONAL_SCALE, so=2 * OFF_DIAGONAL_SCALE)
+        np.testing.assert_allclose(shape.metric_rotation[i].numpy(), half, rtol=1e-12, atol=1e-13)
+    # neutral at 0, exactly, and a log-diagonal that is already equal is the identity's shape
+    zero = scale_metric_action(torch.zeros(2, 13, dtype=DT), shape_only=True)
+    assert torch.equal(zero.metric_position, torch.eye(3, dtype=DT).expand(2, 3, 3))
+    uniform = torch.zeros(1, 13, dtype=DT)
+    uniform[:, 0:3] = 0.7
+    eye = torch.eye(3, dtype=DT)[None]
+    torch.testing.assert_close(scale_metric_action(uniform, shape_only=True).metric_position, eye, rtol=0, atol=1e-15)
+
+
+def test_shape_only_metric_gradcheck() -> None:
+    a = torch.tensor(np.random.default_rng(4).uniform(-0.9, 0.9, (3, 13)), requires_grad=True)
+
+    def metrics(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        cmd = scale_metric_action(x, shape_only=True)
+        return cmd.metric_position, cmd.metric_rotation
+
+    assert gradcheck(metrics, (a,), eps=1e-6, atol=1e-8)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -215,6 +256,30 @@ def test_learn_metric_transform_matches_tree_with_numpy_metrics() -> None:
     torch.testing.assert_close(out.get("action"), torque.clamp(-limits, limits), rtol=1e-10, atol=1e-10)
 
 
+def test_shape_only_transform_is_the_full_transform_on_the_normalised_action() -> None:
+    """The shape-only transform's torques at an action are the full-metric transform's at the same action with each
+    factor's log-diagonal centred and the collision entry 0; its collision entry changes nothing."""
+    env, state, _, learned, action, _ = _state_and_contexts()
+    shape = RMPVICESTransform(env.robot, learn_metric=True, metric_shape_only=True)
+    assert shape.metric_shape_only and not learned.metric_shape_only
+    normalised = action.clone()
+    for start in (12, 18):
+        normalised[:, start : start + 3] -= normalised[:, start : start + 3].mean(-1, keepdim=True)
+    normalised[:, 24] = 0.0
+    out = shape.inv(state.clone().set("action", action))
+    torch.testing.assert_close(
+        out.get("action"), learned.inv(state.clone().set("action", normalised)).get("action"), rtol=1e-12, atol=1e-12
+    )
+    assert not torch.allclose(out.get("action"), learned.inv(state.clone().set("action", action)).get("action"))
+    turned_down = action.clone()
+    turned_down[:, 24] = -1.0
+    assert torch.equal(shape.inv(state.clone().set("action", turned_down)).get("action"), out.get("action"))
+    with pytest.raises(ValueError, match="metric_shape_only"):
+        RMPVICESTransform(env.robot, metric_shape_only=True)  # no learned metric to normalise
+    with pytest.raises(ValueError, match="metric_shape_only"):
+        RMPVICESTransform(env.robot, learn_metric=True, metric_shape_only="yes")
+
+
 def test_learn_metric_env_holds_the_metric_over_the_ticks() -> None:
     ticks = 3
     check_env_specs(TransformedEnv(make_base(2, seed=4), Compose(RMPVICESTransform(learn_metric=True), AgentRateTransform(ticks))))
@@ -275,6 +340,22 @@ def test_structured_actor_with_neutral_metric_reproduces_rmp_vices() -> None:
     # group the float64 products differently: bit-equal on some CPUs, 4e-13 apart (5e-13 relative) on others
     torch.testing.assert_close(out["loc"], qdd, rtol=1e-11, atol=1e-11)
     assert torch.equal(out["action"], out["loc"])  # the deterministic policy is the tree's q̈
+
+
+def test_structured_actor_with_a_shape_only_metric_feeds_the_tree_unit_determinant_metrics() -> None:
+    env, state, _, _, _, _ = _state_and_contexts()
+    policy = _policy(state["observation"].shape[-1], env.robot, metric_shape_only=True)
+    full = _policy(state["observation"].shape[-1], env.robot)
+    with torch.no_grad():  # the same metric head, away from 0
+        for p in (policy, full):
+            p.metric_head.bias.uniform_(-0.9, 0.9, generator=torch.Generator().manual_seed(6))
+    vices, metric = policy.agent_command(state["observation"])
+    inputs = {key[-1]: state.get(key) for key in POLICY_IN_KEYS[1:] if key in state.keys(include_nested=True)}
+    shaped, unshaped = (p.tree_context(vices, metric, inputs) for p in (policy, full))
+    for key in ("metric_position", "metric_rotation"):
+        torch.testing.assert_close(torch.linalg.det(shaped[key]), torch.ones(3, dtype=DT), rtol=1e-12, atol=1e-12)
+        assert not torch.allclose(torch.linalg.det(unshaped[key]), torch.ones(3, dtype=DT))
+    assert torch.equal(shaped["collision_metric_scale"], torch.ones(3, dtype=DT))
 
 
 @functools.lru_cache(maxsize=2)

@@ -123,6 +123,10 @@ def test_defaults_are_the_paper_and_the_recipe():
         (["controller=rmp_vices_metric_grad", "+controller.policy.hidden=[8]"], "controller.policy.hidden"),  # model.hidden
         (["controller=rmp_vices_metric_grad", "controller.policy.init_std=0"], "controller.policy.init_std"),
         (["+controller.policy.init_std=1"], "controller.policy"),  # the MLP actor does not read it
+        # a shape-only metric needs a learned one, and is a bool
+        (["controller=rmp_vices", "+controller.kwargs.metric_shape_only=true"], "controller.kwargs.metric_shape_only"),
+        (["controller=rmp_vices_metric_action", "+controller.kwargs.metric_shape_only=1"], "controller.kwargs.metric_shape_only"),
+        (["controller=rmp_vices_metric_grad", "+controller.policy.metric_shape_only=yes"], "controller.policy.metric_shape_only"),
     ],
 )
 def test_bad_configs_fail_naming_the_field(overrides, field, tmp_path, capsys):

@@ -228,6 +228,7 @@ def _validate_controller(cfg: DictConfig) -> None:
     if kind != INVERSE_DYNAMICS:
         transform = {"vices": VICESTransform, "rmp_vices": RMPVICESTransform}[kind]
         _check_kwargs("controller.kwargs", cfg.controller.kwargs, [transform.__init__, ControllerTransform.__init__])
+        _check_shape_only(cfg, "controller.kwargs", needs="controller.kwargs.learn_metric")
         if policy is not None:  # silently ignored otherwise: the MLP actor is configured by 'model'
             raise ConfigError(f"'controller.policy' is only read by controller.kind={INVERSE_DYNAMICS!r} (this is {kind!r})")
         return
@@ -246,6 +247,18 @@ def _validate_controller(cfg: DictConfig) -> None:
         _positive_float(cfg, "controller.policy.metric_scale")
     if policy is not None and "noise" in policy and policy.noise not in NOISE_TYPES:
         raise ConfigError(f"'controller.policy.noise' must be one of {list(NOISE_TYPES)}, got {policy.noise!r}")
+    _check_shape_only(cfg, "controller.policy", needs=None)
+
+
+def _check_shape_only(cfg: DictConfig, group: str, needs: str | None) -> None:
+    """``{group}.metric_shape_only``, if given, is a bool, and (``needs``) true only where that flag is true too."""
+    value = OmegaConf.select(cfg, f"{group}.metric_shape_only")
+    if value is None:
+        return
+    if not isinstance(value, bool):
+        raise ConfigError(f"'{group}.metric_shape_only' must be true or false, got {value!r}")
+    if value and needs is not None and OmegaConf.select(cfg, needs) is not True:
+        raise ConfigError(f"'{group}.metric_shape_only' normalises a learned metric: it needs '{needs}=true'")
 
 
 def validate_tree_options(cfg: DictConfig) -> None:

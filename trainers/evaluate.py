@@ -297,6 +297,8 @@ TASK_OPTIONS_LABEL = "task: "
 ROBOT_LABEL = "robot: "
 #: How a row label names the episode length of a run trained with another one than the trainer's default.
 EPISODE_LABEL = "episode: "
+#: How a row label names a learned metric kept to its shape (``metric_shape_only``: unit determinant, collision scale 1).
+SHAPE_ONLY_LABEL = "metric shape only"
 
 
 def _default_task(variant: str) -> bool:
@@ -315,7 +317,8 @@ def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     the default, then the arm if it is not the default one (``robot``), then the task options it was trained with
     (``task.env_kwargs``: another reward or episode end is another row of Table I, never pooled with the task's
     default; so is another arm), then the episode length if it is not the trainer's default (``episode``: the
-    protocol evaluates a run on episodes of its own length, so runs of different lengths are different rows)."""
+    protocol evaluates a run on episodes of its own length, so runs of different lengths are different rows).  A
+    learned metric kept to its shape (``metric_shape_only``) leads the label."""
     options = run_tree_options(cfg)
     canonical = None if options is None else canonical_tree_options(options)
     given = cfg.task.get("env_kwargs", None)
@@ -326,7 +329,10 @@ def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     task_part = f"{TASK_OPTIONS_LABEL}{task_label}" if task_label else ""
     steps = int(cfg.env.episode_steps)
     episode_part = f"{EPISODE_LABEL}{steps} steps" if steps != default_episode_steps() else ""
-    variant = ", ".join(part for part in (tree_variant(options), robot_label, task_part, episode_part) if part)
+    shape_only = any(OmegaConf.select(cfg, f"controller.{group}.metric_shape_only") is True for group in ("kwargs", "policy"))
+    metric_part = SHAPE_ONLY_LABEL if shape_only else ""
+    parts = (metric_part, tree_variant(options), robot_label, task_part, episode_part)
+    variant = ", ".join(part for part in parts if part)
     return {"tree_options": json.dumps(canonical, sort_keys=True), "variant": variant}
 
 

@@ -151,6 +151,8 @@ class StructuredRMPPolicy(nn.Module):
         tree_options: :func:`build_rmp_vices_tree` options (default :data:`DEFAULT_TREE_OPTIONS`; the tree is
             always built with ``learned_metric=True``).
         metric_scales: ``(diagonal, off-diagonal, collision)`` bounds of :mod:`rmp_torch.metric`.
+        metric_shape_only: attractor metrics of determinant 1 and collision scale 1
+            (:func:`rmp_torch.metric.scale_metric_action` ``shape_only``).
     """
 
     def __init__(
@@ -166,6 +168,7 @@ class StructuredRMPPolicy(nn.Module):
         scale_lb: float = 1e-4,
         tree_options: RMPVICESTreeConfig | dict | None = None,
         metric_scales: tuple[float, float, float] = (DIAGONAL_SCALE, OFF_DIAGONAL_SCALE, COLLISION_SCALE),
+        metric_shape_only: bool = False,
         position_scale: float = POSITION_SCALE,
         rotation_scale: float = ROTATION_SCALE,
         stiffness_range: tuple[float, float] = STIFFNESS_RANGE,
@@ -175,7 +178,9 @@ class StructuredRMPPolicy(nn.Module):
             raise ValueError(f"noise must be one of {list(NOISE_TYPES)}, got {noise!r}")
         if isinstance(metric_scale, bool) or not isinstance(metric_scale, int | float) or not metric_scale > 0:
             raise ValueError(f"metric_scale must be a positive number, got {metric_scale!r}")
-        self.noise, self.metric_scale = noise, float(metric_scale)
+        if not isinstance(metric_shape_only, bool):
+            raise ValueError(f"metric_shape_only must be true or false, got {metric_shape_only!r}")
+        self.noise, self.metric_scale, self.metric_shape_only = noise, float(metric_scale), metric_shape_only
         self.robot = robot if robot is not None else jaco2()
         hidden = list(hidden)
         self.trunk = MLP(in_features=obs_size, out_features=hidden[-1], num_cells=hidden[:-1], activation_class=nn.Tanh)
@@ -203,7 +208,7 @@ class StructuredRMPPolicy(nn.Module):
             **goal_command(
                 vices, state["ee_position"], state["ee_rotation"], self.position_scale, self.rotation_scale, self.stiffness_range
             ),
-            **scale_metric_action(metric, *self.metric_scales).as_context(),
+            **scale_metric_action(metric, *self.metric_scales, shape_only=self.metric_shape_only).as_context(),
         }
         return tree_context(state, command)
 
