@@ -25,6 +25,7 @@ of every run of a budget that has other trees or controllers, and, with ``gif=tr
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
 import json
 import math
@@ -307,8 +308,10 @@ def _default_task(variant: str) -> bool:
     return all(label not in variant for label in (TASK_OPTIONS_LABEL, ROBOT_LABEL, EPISODE_LABEL))
 
 
+@functools.lru_cache(maxsize=4)
 def default_episode_steps(config_dir: str | Path | None = None) -> int:
-    """The trainer's default ``env.episode_steps`` (``configs/train.yaml``: the paper's 1024 agent steps)."""
+    """The trainer's default ``env.episode_steps`` (``configs/train.yaml``: the paper's 1024 agent steps); read once
+    per config directory, not once per evaluated run."""
     return int(OmegaConf.load(Path(config_dir or CONFIG_DIR) / "train.yaml").env.episode_steps)
 
 
