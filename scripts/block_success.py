@@ -25,15 +25,16 @@ import numpy as np
 from protocol_rollout import protocol_rollout, report_checkpoints
 
 from envs.block import GOAL_TOLERANCE
+from envs.scene_spec import PAPER_SCENE, SceneSpec
 
 #: A block that moved less than this from its start was not pushed, m.
 MOVED = 0.02
 
 
-def block_trace(path: str, episodes: int, seed: int = 12345) -> dict[str, np.ndarray]:
+def block_trace(path: str, episodes: int, seed: int = 12345, scene: SceneSpec = PAPER_SCENE) -> dict[str, np.ndarray]:
     """``c2g [E, T]``, ``h2c [E, T]``, ``moved [E, T]`` (m) per agent step, ``alive [E, T]``, ``start_c2g [E]`` and
     the block's displacement ``shift [E, 3]`` and the start → goal vector ``to_goal [E, 3]`` at each episode's end."""
-    for t, base, running in protocol_rollout(path, episodes, seed):
+    for t, base, running in protocol_rollout(path, episodes, seed, scene):
         if t < 0:
             steps = base.max_ticks // base.ticks_per_agent_step
             c2g, h2c, moved, alive = (np.zeros((episodes, steps)) for _ in range(4))
@@ -81,7 +82,7 @@ def summarise(trace: dict[str, np.ndarray], tolerance: float = GOAL_TOLERANCE) -
 
 
 def main() -> None:
-    report_checkpoints(__doc__.splitlines()[0], lambda path, n: summarise(block_trace(path, n)), 100)
+    report_checkpoints(__doc__.splitlines()[0], lambda path, n, scene: summarise(block_trace(path, n, scene=scene)), 100)
 
 
 if __name__ == "__main__":

@@ -16,13 +16,14 @@ from __future__ import annotations
 import numpy as np
 from protocol_rollout import protocol_rollout, report_checkpoints
 
+from envs.scene_spec import PAPER_SCENE, SceneSpec
 from envs.traj import N_VIA
 
 
-def traj_trace(path: str, episodes: int, seed: int = 12345) -> dict[str, np.ndarray]:
+def traj_trace(path: str, episodes: int, seed: int = 12345, scene: SceneSpec = PAPER_SCENE) -> dict[str, np.ndarray]:
     """``visited [E, T]`` and ``distance [E, T]`` (m) per agent step, and ``alive [E, T]``."""
     visited = distance = alive = None
-    for t, base, running in protocol_rollout(path, episodes, seed):
+    for t, base, running in protocol_rollout(path, episodes, seed, scene):
         if t < 0:
             steps = base.max_ticks // base.ticks_per_agent_step
             visited, distance, alive = (np.zeros((episodes, steps)) for _ in range(3))
@@ -62,7 +63,10 @@ def hover_and_complete_returns(steps: int = 1024, scale: float = 30.0, gain: flo
 
 def main() -> None:
     report_checkpoints(
-        __doc__.splitlines()[0], lambda path, n: summarise(traj_trace(path, n)), 20, {"reward_arithmetic": hover_and_complete_returns()}
+        __doc__.splitlines()[0],
+        lambda path, n, scene: summarise(traj_trace(path, n, scene=scene)),
+        20,
+        {"reward_arithmetic": hover_and_complete_returns()},
     )
 
 

@@ -1,0 +1,114 @@
+"""Which leaves of an RMP-VICES tree carry its weight along a checkpoint's evaluation episodes, and how much they brake.
+
+For each checkpoint (an RMP-VICES run), runs the evaluation protocol's episodes (env, episode seeds, deterministic
+policy; :mod:`protocol_rollout`) and, on the last control tick of every agent step, evaluates the run's tree once more
+with its terms kept (the same state and held command the controller used).  Per agent step it records
+
+* per leaf, the trace of the leaf's metric pulled back to the joints (``tr M_i``,
+  :func:`rmp_torch.tree_diagnostics.leaf_traces`: the leaves' relative weight in the root solve);
+* ``<leaf>_outweighs_attractor``: per safety leaf, the share of the phase's steps where its trace exceeds the position
+  attractor's;
+* ``ee_follow``: how much of the end-effector acceleration the task leaves alone would give the full tree keeps
+  (:func:`rmp_torch.tree_diagnostics.hand_follow`; 1: the safety leaves do not brake the hand, 0: they cancel its
+  command), and ``ee_follow_without_<leaf>``: the same with one safety leaf left out (what that leaf's braking costs).
+
+A task-specific phase splits the agent steps: for block pushing, *stuck* steps (the hand within 6 cm of the block,
+the block more than the goal tolerance from the goal and moving slower than 5 mm/s) against *pushing* steps (the
+block moving towards the goal faster than that); for other tasks all steps are one phase.  Prints per checkpoint the
+phases' step counts, per leaf the median trace and the share of steps it outweighs the attractor, and the median
+``ee_follow``.
+
+    python scripts/leaf_weights.py results/b367_block_cutoff/block/rmp_vices/seed0 --episodes 20
+
+Last line: one JSON object with those numbers per checkpoint.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from protocol_rollout import protocol_rollout, report_checkpoints
+
+from envs.block import GOAL_TOLERANCE
+from envs.scene_spec import PAPER_SCENE, SceneSpec
+from rmp_torch.control import RMPVICESController
+from rmp_torch.controllers import inverse_dynamics_torque
+from rmp_torch.schema import tree_context
+from rmp_torch.tree_diagnostics import TASK_LEAVES, hand_follow, leaf_traces
+
+#: The block's phases (module docstring): the hand near the block (m) and the block's speed (m/s).
+NEAR_BLOCK, STILL = 0.06, 0.005
+
+
+class _TreeProbe:
+    """Replaces :meth:`RMPVICESController.torques` for the probe's lifetime: the same torques, and the latest call's
+    per-leaf traces ``[B]`` and ``ee_follow [B]`` in :attr:`last`."""
+
+    def __init__(self) -> None:
+        self.last: dict[str, np.ndarray] = {}
+        self._original = RMPVICESController.torques
+
+    def __enter__(self) -> _TreeProbe:
+        probe = self
+
+        def torques(controller: RMPVICESController, state, command):  # noqa: ANN001 - the patched method's own
+            tree = controller.tree
+            result = tree(state["q"], state["qd"], tree_context(state, command), keep=True)
+            probe.last = {name: trace.numpy() for name, trace in leaf_traces(result).items()}
+            probe.last["ee_follow"] = hand_follow(tree, result).numpy()
+            for name in result.leaf_terms:
+                if name not in TASK_LEAVES:
+                    probe.last[f"ee_follow_without_{name}"] = hand_follow(tree, result, without=[name]).numpy()
+            return inverse_dynamics_torque(state["mass_matrix"], result.qdd, state["bias"])
+
+        RMPVICESController.torques = torques
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        RMPVICESController.torques = self._original
+
+
+def _block_phases(base, last_block: np.ndarray, running: np.ndarray) -> dict[str, np.ndarray]:  # noqa: ANN001
+    """The block task's *stuck* and *pushing* masks ``[E]`` of one agent step (module docstring)."""
+    h2c, c2g = base.distances()
+    dt = base.ticks_per_agent_step * base.model.opt.timestep
+    velocity = (base.block_position - last_block) / dt
+    to_goal = base.goal_position - base.block_position
+    towards = np.einsum("ni,ni->n", velocity, to_goal) / np.maximum(np.linalg.norm(to_goal, axis=1), 1e-9)
+    speed = np.linalg.norm(velocity, axis=1)
+    stuck = running & (h2c < NEAR_BLOCK) & (c2g > GOAL_TOLERANCE) & (speed < STILL)
+    pushing = running & (towards > STILL)
+    return {"stuck": stuck, "pushing": pushing}
+
+
+def leaf_weights(path: str, episodes: int, scene: SceneSpec = PAPER_SCENE, seed: int = 12345) -> dict[str, object]:
+    """Per phase: the number of agent steps, per leaf the median trace, and the median ``ee_follow``."""
+    samples: dict[str, dict[str, list[np.ndarray]]] = {}
+    with _TreeProbe() as probe:
+        last_block = None
+        for t, base, running in protocol_rollout(path, episodes, seed, scene):
+            is_block = hasattr(base, "block_position")
+            if t >= 0 and probe.last:
+                phases = _block_phases(base, last_block, running) if is_block else {"all": running}
+                for phase, mask in phases.items():
+                    bucket = samples.setdefault(phase, {})
+                    for name, value in probe.last.items():
+                        bucket.setdefault(name, []).append(value[mask])
+            if is_block:
+                last_block = base.block_position.copy()
+    summary: dict[str, object] = {}
+    for phase, bucket in samples.items():
+        values = {name: np.concatenate(chunks) for name, chunks in bucket.items()}
+        steps = len(values["ee_follow"])
+        medians = {name: round(float(np.median(v)), 4) if steps else None for name, v in values.items()}
+        attractor = values["ee_attractor"]
+        outweighs = {
+            f"{name}_outweighs_attractor": round(float((v > attractor).mean()), 4) if steps else None
+            for name, v in values.items()
+            if name not in TASK_LEAVES and not name.startswith("ee_follow")
+        }
+        summary[phase] = {"steps": steps, **medians, **outweighs}
+    return summary
+
+
+if __name__ == "__main__":
+    report_checkpoints(__doc__.splitlines()[0], leaf_weights, 20)
