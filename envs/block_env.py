@@ -10,7 +10,8 @@ into :class:`~envs.base.JacoBatchedEnv`:
   (:func:`envs.block.set_block_task` puts them in the env's ``MjData``);
 * observation ``[N, 13]``: :func:`envs.block.block_observation` (layout :data:`envs.block.BLOCK_OBS_LAYOUT`):
   EE position, quaternion (w x y z, sign fixed to ``w ≥ 0``: ``q`` and ``−q`` are one rotation),
-  block − EE and goal − block;
+  block − EE and goal − block (``[N, 16]`` with ``observe_joint_limits``: the limited joints' distances to their
+  limits after them);
 * reward, per control tick: :func:`envs.block.block_reward` (paper eq. 7, weights ``reward_config``,
   default :class:`envs.block.BlockReward`) of the new state divided by ``ticks_per_agent_step`` (an
   agent step sums to eq. 7's per-step value) plus the base env's safety penalties;
@@ -36,6 +37,7 @@ import numpy as np
 
 from envs import block, scene, workcell
 from envs.base import JacoBatchedEnv
+from rmp_torch.robots import jaco2
 
 #: Sensor the block task adds (after the robot's): the block centre (``block_site``), world frame.
 SENSOR_BLOCK_POS = "block_pos"
@@ -58,6 +60,10 @@ class BlockEnv(JacoBatchedEnv):
         terminate_on_success: end the episode when the block reaches the goal (default).  ``False`` keeps it
             running to the time limit, as the paper's episodes (only collisions and joint-limit events end them):
             with no success bonus, ending there forfeits the reward of holding the block at the goal.
+        observe_joint_limits: a task option, off by default: the observation gains one entry per limited joint (the
+            Jaco's 2, 4 and 6), its distance to the nearer limit (rad), after the 13 of
+            :data:`envs.block.BLOCK_OBS_LAYOUT`.  The paper's observation holds no joint angle, so a policy cannot
+            see a wrist bent to its stop, where the RMP tree's joint-limit leaf brakes the push.
         **kwargs: :class:`~envs.base.JacoBatchedEnv` options (substeps, max_ticks, seed, …);
             ``base_pos`` defaults to :data:`envs.workcell.BASE_POS`.
     """
@@ -76,8 +82,15 @@ class BlockEnv(JacoBatchedEnv):
         c2g_scale: float | None = None,
         c2g_progress: float | None = None,
         terminate_on_success: bool = True,
+        observe_joint_limits: bool = False,
         **kwargs,
     ) -> None:
+        if not isinstance(observe_joint_limits, bool):
+            raise ValueError(f"BlockEnv 'observe_joint_limits' must be true or false, got {observe_joint_limits!r}")
+        self.observe_joint_limits = observe_joint_limits
+        if observe_joint_limits:
+            robot = kwargs["robot"] = kwargs.get("robot") or jaco2()
+            self.observation_size = block.BLOCK_OBS_DIM + int(np.count_nonzero(robot.limited))
         self.eval_obstacles = eval_obstacles
         config = reward_config if reward_config is not None else block.BlockReward()
         if h2c_scale is not None:
@@ -171,3 +184,5 @@ class BlockEnv(JacoBatchedEnv):
         out[:, 3:7] *= np.where(out[:, 3:4] < 0, -1.0, 1.0)
         out[:, 7:10] = self.block_position - self.arm.ee_position
         out[:, 10:13] = self.goal_position - self.block_position
+        if self.observe_joint_limits:
+            out[:, 13:] = block.joint_limit_distances(self.arm.q, self.robot)

@@ -2,7 +2,8 @@
 (training scenes: the spheres parked).
 
 Same work cell, free-jointed cube, observation ``[N, 13]`` (EE position, quaternion with ``w ≥ 0``, block − EE,
-goal − block), per-tick reward (paper eq. 7 over ``ticks_per_agent_step``, the ``h2c_scale`` and ``c2g_scale`` options), success
+goal − block; ``[N, 16]`` with ``observe_joint_limits``), per-tick reward (paper eq. 7 over ``ticks_per_agent_step``,
+the ``h2c_scale`` and ``c2g_scale`` options), success
 (the block within :data:`envs.block.GOAL_TOLERANCE` of the goal; ``terminate_on_success``), allowed contacts (hand on
 block) and table plane as the C env; see :mod:`envs.block_env`.  The block's start is uniform in
 :data:`envs.block.BLOCK_START_REGION` and the goal at a distance uniform in :data:`envs.block.GOAL_DISTANCE` in a
@@ -60,6 +61,10 @@ class WarpBlockEnv(WarpJacoEnv):
         self.block_start = torch.zeros(n, 3, dtype=SIM_DTYPE, device=dev)
         self.goal_position = torch.zeros(n, 3, dtype=SIM_DTYPE, device=dev)
         self._last_c2g = torch.zeros(n, dtype=SIM_DTYPE, device=dev)  # the previous tick's d_c2g (progress term), m
+        # the limited joints' own limits (the safety monitor's bounds sit a margin inside them)
+        lower, upper = (torch.as_tensor(b, dtype=SIM_DTYPE) for b in (self.robot.joint_lower, self.robot.joint_upper))
+        limited = self._limited.cpu()
+        self._joint_lower, self._joint_upper = lower[limited].to(dev), upper[limited].to(dev)
 
     @property
     def block_position(self) -> torch.Tensor:
@@ -136,4 +141,8 @@ class WarpBlockEnv(WarpJacoEnv):
         quat = d[:, self._ee_quat]
         quat = torch.where(quat[:, :1] < 0, -quat, quat)  # q and −q are one rotation: w ≥ 0, as the C env
         ee, cube = self.ee_position, self.block_position
-        return torch.cat([ee, quat, cube - ee, self.goal_position - cube], dim=1)
+        parts = [ee, quat, cube - ee, self.goal_position - cube]
+        if self.host.observe_joint_limits:  # the limited joints' distances to the nearer limit, as the C env
+            angles = self.q[:, self._limited]
+            parts.append(torch.minimum(angles - self._joint_lower, self._joint_upper - angles))
+        return torch.cat(parts, dim=1)

@@ -6,6 +6,8 @@ with its terms kept (the same state and held command the controller used).  Per 
 
 * per leaf, the trace of the leaf's metric pulled back to the joints (``tr M_i``,
   :func:`rmp_torch.tree_diagnostics.leaf_traces`: the leaves' relative weight in the root solve);
+* ``joint_<j>_to_limit``: per limited joint (1-based), its distance to the nearer limit, rad (and the share of steps
+  inside the default joint-limit leaf's 0.15 rad soft band);
 * ``<leaf>_outweighs_attractor``: per safety leaf, the share of the phase's steps where its trace exceeds the position
   attractor's;
 * ``ee_follow``: how much of the end-effector acceleration the task leaves alone would give the full tree keeps
@@ -14,7 +16,9 @@ with its terms kept (the same state and held command the controller used).  Per 
 
 A task-specific phase splits the agent steps: for block pushing, *stuck* steps (the hand within 6 cm of the block,
 the block more than the goal tolerance from the goal and moving slower than 5 mm/s) against *pushing* steps (the
-block moving towards the goal faster than that); for other tasks all steps are one phase.  Prints per checkpoint the
+block moving towards the goal faster than that); for door opening, *at the handle* (the end effector within 6 cm of
+the handle, the door open less than 0.1 rad) against *opening* (the door open more); for trajectory following all steps
+are one phase.  Prints per checkpoint the
 phases' step counts, per leaf the median trace and the share of steps it outweighs the attractor, and the median
 ``ee_follow``.
 
@@ -26,45 +30,65 @@ Last line: one JSON object with those numbers per checkpoint.
 from __future__ import annotations
 
 import numpy as np
+import torch
 from protocol_rollout import protocol_rollout, report_checkpoints
 
 from envs.block import GOAL_TOLERANCE
 from envs.scene_spec import PAPER_SCENE, SceneSpec
 from rmp_torch.control import RMPVICESController
-from rmp_torch.controllers import inverse_dynamics_torque
 from rmp_torch.schema import tree_context
+from rmp_torch.tree_config import DEFAULT_TREE_OPTIONS
 from rmp_torch.tree_diagnostics import TASK_LEAVES, hand_follow, leaf_traces
 
 #: The block's phases (module docstring): the hand near the block (m) and the block's speed (m/s).
 NEAR_BLOCK, STILL = 0.06, 0.005
+#: The default joint-limit leaf's soft band inside each limit, rad.
+SOFT_BAND = DEFAULT_TREE_OPTIONS["joint_limit"]["margin"]
+#: The door's phases: the end effector near the handle (m) and the hinge angle that counts as open (rad).
+NEAR_HANDLE, OPEN = 0.06, 0.1
 
 
 class _TreeProbe:
-    """Replaces :meth:`RMPVICESController.torques` for the probe's lifetime: the same torques, and the latest call's
-    per-leaf traces ``[B]`` and ``ee_follow [B]`` in :attr:`last`."""
+    """Wraps :meth:`RMPVICESController.torques` for the probe's lifetime: the same torques, and the latest call's tree,
+    state and held command kept for :meth:`measure`."""
 
     def __init__(self) -> None:
-        self.last: dict[str, np.ndarray] = {}
+        self._latest: tuple | None = None
         self._original = RMPVICESController.torques
 
     def __enter__(self) -> _TreeProbe:
-        probe = self
+        probe, original = self, self._original
 
-        def torques(controller: RMPVICESController, state, command):  # noqa: ANN001 - the patched method's own
-            tree = controller.tree
-            result = tree(state["q"], state["qd"], tree_context(state, command), keep=True)
-            probe.last = {name: trace.numpy() for name, trace in leaf_traces(result).items()}
-            probe.last["ee_follow"] = hand_follow(tree, result).numpy()
-            for name in result.leaf_terms:
-                if name not in TASK_LEAVES:
-                    probe.last[f"ee_follow_without_{name}"] = hand_follow(tree, result, without=[name]).numpy()
-            return inverse_dynamics_torque(state["mass_matrix"], result.qdd, state["bias"])
+        def torques(controller: RMPVICESController, state, command):  # noqa: ANN001 - the wrapped method's own
+            # copies: the env rewrites its state buffers in place on the next tick
+            probe._latest = (controller, {k: v.clone() for k, v in state.items()}, {k: v.clone() for k, v in command.items()})
+            return original(controller, state, command)
 
         RMPVICESController.torques = torques
         return self
 
     def __exit__(self, *exc: object) -> None:
         RMPVICESController.torques = self._original
+
+    def measure(self) -> dict[str, np.ndarray]:
+        """Per leaf ``tr M_i [B]``, ``ee_follow [B]`` and, per safety leaf, ``ee_follow_without_<leaf> [B]`` at the
+        latest control tick (module docstring); empty before the first."""
+        if self._latest is None:
+            return {}
+        controller, state, command = self._latest
+        tree, robot = controller.tree, controller.robot
+        with torch.no_grad():
+            result = tree(state["q"], state["qd"], tree_context(state, command), keep=True)
+        out = {name: trace.numpy() for name, trace in leaf_traces(result).items()}
+        out["ee_follow"] = hand_follow(tree, result).numpy()
+        for name in result.leaf_terms:
+            if name not in TASK_LEAVES:
+                out[f"ee_follow_without_{name}"] = hand_follow(tree, result, without=[name]).numpy()
+        q = state["q"].numpy()
+        lower, upper = np.asarray(robot.joint_lower), np.asarray(robot.joint_upper)
+        for j in np.flatnonzero(np.asarray(robot.limited)):
+            out[f"joint_{j + 1}_to_limit"] = np.minimum(q[:, j] - lower[j], upper[j] - q[:, j])
+        return out
 
 
 def _block_phases(base, last_block: np.ndarray, running: np.ndarray) -> dict[str, np.ndarray]:  # noqa: ANN001
@@ -80,6 +104,14 @@ def _block_phases(base, last_block: np.ndarray, running: np.ndarray) -> dict[str
     return {"stuck": stuck, "pushing": pushing}
 
 
+def _door_phases(base, running: np.ndarray) -> dict[str, np.ndarray]:  # noqa: ANN001
+    """The door task's *at the handle* (the end effector within 6 cm of the handle site, the door open less than
+    0.1 rad) and *opening* (the door open 0.1 rad or more) masks ``[E]`` of one agent step."""
+    near = base.handle_distance() < NEAR_HANDLE
+    shut = np.abs(base.hinge_angle) < OPEN
+    return {"at_handle": running & near & shut, "opening": running & ~shut}
+
+
 def leaf_weights(path: str, episodes: int, scene: SceneSpec = PAPER_SCENE, seed: int = 12345) -> dict[str, object]:
     """Per phase: the number of agent steps, per leaf the median trace, and the median ``ee_follow``."""
     samples: dict[str, dict[str, list[np.ndarray]]] = {}
@@ -87,11 +119,17 @@ def leaf_weights(path: str, episodes: int, scene: SceneSpec = PAPER_SCENE, seed:
         last_block = None
         for t, base, running in protocol_rollout(path, episodes, seed, scene):
             is_block = hasattr(base, "block_position")
-            if t >= 0 and probe.last:
-                phases = _block_phases(base, last_block, running) if is_block else {"all": running}
+            measured = probe.measure() if t >= 0 else {}
+            if measured:
+                if is_block:
+                    phases = _block_phases(base, last_block, running)
+                elif hasattr(base, "hinge_angle"):
+                    phases = _door_phases(base, running)
+                else:
+                    phases = {"all": running}
                 for phase, mask in phases.items():
                     bucket = samples.setdefault(phase, {})
-                    for name, value in probe.last.items():
+                    for name, value in measured.items():
                         bucket.setdefault(name, []).append(value[mask])
             if is_block:
                 last_block = base.block_position.copy()
@@ -104,9 +142,14 @@ def leaf_weights(path: str, episodes: int, scene: SceneSpec = PAPER_SCENE, seed:
         outweighs = {
             f"{name}_outweighs_attractor": round(float((v > attractor).mean()), 4) if steps else None
             for name, v in values.items()
-            if name not in TASK_LEAVES and not name.startswith("ee_follow")
+            if name not in TASK_LEAVES and not name.startswith("ee_follow") and not name.endswith("_to_limit")
         }
-        summary[phase] = {"steps": steps, **medians, **outweighs}
+        in_band = {
+            f"{name}_in_soft_band": round(float((v < SOFT_BAND).mean()), 4) if steps else None
+            for name, v in values.items()
+            if name.endswith("_to_limit")
+        }
+        summary[phase] = {"steps": steps, **medians, **outweighs, **in_band}
     return summary
 
 

@@ -274,6 +274,32 @@ def test_block_success_need_not_end_the_episode() -> None:
         td = out
 
 
+def test_block_observes_joint_limits_from_mujoco_state() -> None:
+    """``observe_joint_limits``: the 13 entries of the plain observation, then per limited joint (the model's
+    ``jnt_limited``) its distance to the nearer end of MuJoCo's ``jnt_range``, after reset and after random torques;
+    the specs say 16, and a non-bool is refused by name."""
+    plain, seen = BlockEnv(3, seed=8, dtype=torch.float64), BlockEnv(3, seed=8, dtype=torch.float64, observe_joint_limits=True)
+    assert seen.observation_spec["observation"].shape[-1] == B.BLOCK_OBS_DIM + 3
+    check_env_specs(seen)
+    check_env_specs(plain)  # the same draws on both
+    model = seen.model
+    limited = [j for j in range(seen.robot.dof) if model.jnt_limited[j]]  # the arm's joints come first
+    assert len(limited) == 3
+
+    def mujoco_distances() -> np.ndarray:
+        q = np.stack([[d.qpos[model.jnt_qposadr[j]] for j in limited] for d in seen.datas])
+        low, high = model.jnt_range[limited, 0], model.jnt_range[limited, 1]
+        return np.minimum(q - low, high - q)
+
+    for advance in (lambda env: env.reset(), lambda env: random_steps(env, seed=2)["next"]):
+        td_plain, td_seen = advance(plain), advance(seen)
+        obs = td_seen["observation"].numpy()
+        np.testing.assert_array_equal(obs[:, : B.BLOCK_OBS_DIM], td_plain["observation"].numpy())
+        np.testing.assert_allclose(obs[:, B.BLOCK_OBS_DIM :], mujoco_distances(), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="observe_joint_limits"):
+        BlockEnv(1, observe_joint_limits="yes")
+
+
 # ---- the door plane follows the hinge -------------------------------------------------------------
 def _panel_front_point(env: DoorEnv, i: int) -> np.ndarray:
     """Centre of the door panel's front (robot-side) face, from MuJoCo's geom frame."""

@@ -363,6 +363,19 @@ def test_block_pushing_matches_mujoco_c(warp_block: WarpBlockEnv) -> None:
         assert not rc["next", "safety", key].any() and not rw["next", "safety", key].any(), key
 
 
+def test_block_observes_joint_limits_as_the_c_env() -> None:
+    """``observe_joint_limits`` on MuJoCo Warp: 16 entries, the last 3 the limited joints' distances to their limits
+    from the world's own ``q`` (the C env's :func:`envs.block.joint_limit_distances`, float32)."""
+    env = WarpBlockEnv(2, device=DEVICE, seed=5, observe_joint_limits=True)
+    assert env.observation_spec["observation"].shape[-1] == block_task.BLOCK_OBS_DIM + 3
+    td = env.reset()
+    td["action"] = td["robot", "bias"].clone()
+    td = env.step(td)["next"]
+    q = td["robot", "q"].double().cpu().numpy()
+    expected = block_task.joint_limit_distances(q, env.robot)
+    np.testing.assert_allclose(td["observation"][:, block_task.BLOCK_OBS_DIM :].double().cpu().numpy(), expected, rtol=0, atol=1e-5)
+
+
 def test_block_progress_term_as_the_c_env(warp_block: WarpBlockEnv) -> None:
     """``c2g_progress``: the block dropped 5 cm above its goal falls towards it; per tick the reward exceeds eq. 7's by
     ``w`` times the distance gained (MuJoCo Warp's own distances, float32), as in the C env."""
