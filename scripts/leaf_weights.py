@@ -1,13 +1,16 @@
 """Which leaves of an RMP-VICES tree carry its weight along a checkpoint's evaluation episodes, and how much they brake.
 
-For each checkpoint (an RMP-VICES run), runs the evaluation protocol's episodes (env, episode seeds, deterministic
+For each checkpoint, runs the evaluation protocol's episodes (env, episode seeds, deterministic
 policy; :mod:`protocol_rollout`) and, on the last control tick of every agent step, evaluates the run's tree once more
-with its terms kept (the same state and held command the controller used).  Per agent step it records
+with its terms kept (the same state and held command the controller used; a VICES run has no tree and gets the joint
+margins alone).  Per agent step it records
 
 * per leaf, the trace of the leaf's metric pulled back to the joints (``tr M_i``,
   :func:`rmp_torch.tree_diagnostics.leaf_traces`: the leaves' relative weight in the root solve);
 * ``joint_<j>_to_limit``: per limited joint (1-based), its distance to the nearer limit, rad (and the share of steps
   inside the default joint-limit leaf's 0.15 rad soft band);
+* ``joint_<j>_in_self_motion``: per limited joint, its share of the arm's unit self-motion direction at the hand's
+  pose (the last right-singular vector of the hand's 6-D Jacobian; near 0: a null-space posture term cannot move it);
 * ``<leaf>_outweighs_attractor``: per safety leaf, the share of the phase's steps where its trace exceeds the position
   attractor's;
 * ``ee_follow``: how much of the end-effector acceleration the task leaves alone would give the full tree keeps
@@ -76,7 +79,7 @@ class _TreeProbe:
         if self._latest is None:
             return {}
         controller, state, command = self._latest
-        tree, robot = controller.tree, controller.robot
+        tree = controller.tree
         with torch.no_grad():
             result = tree(state["q"], state["qd"], tree_context(state, command), keep=True)
         out = {name: trace.numpy() for name, trace in leaf_traces(result).items()}
@@ -84,11 +87,19 @@ class _TreeProbe:
         for name in result.leaf_terms:
             if name not in TASK_LEAVES:
                 out[f"ee_follow_without_{name}"] = hand_follow(tree, result, without=[name]).numpy()
-        q = state["q"].numpy()
-        lower, upper = np.asarray(robot.joint_lower), np.asarray(robot.joint_upper)
-        for j in np.flatnonzero(np.asarray(robot.limited)):
-            out[f"joint_{j + 1}_to_limit"] = np.minimum(q[:, j] - lower[j], upper[j] - q[:, j])
+        # the arm's self-motion at this hand pose: the unit joint direction the hand's 6-D Jacobian leaves free
+        hand = torch.cat([result.states["ee_position"].J[:, 0], result.states["ee_rotation"].J[:, 0]], dim=1)  # [B, 6, n]
+        free = torch.linalg.svd(hand).Vh[:, -1]  # [B, n], the smallest singular value's direction
+        for j in np.flatnonzero(controller.robot.limited):
+            out[f"joint_{j + 1}_in_self_motion"] = free[:, j].abs().numpy()
         return out
+
+
+def _joint_margins(base) -> dict[str, np.ndarray]:  # noqa: ANN001 - a task env
+    """Per limited joint (1-based), ``[E]`` its distance to the nearer limit, rad, from the env's own state."""
+    robot, q = base.robot, base.arm.q
+    lower, upper = np.asarray(robot.joint_lower), np.asarray(robot.joint_upper)
+    return {f"joint_{j + 1}_to_limit": np.minimum(q[:, j] - lower[j], upper[j] - q[:, j]) for j in np.flatnonzero(robot.limited)}
 
 
 def _block_phases(base, last_block: np.ndarray, running: np.ndarray) -> dict[str, np.ndarray]:  # noqa: ANN001
@@ -112,6 +123,11 @@ def _door_phases(base, running: np.ndarray) -> dict[str, np.ndarray]:  # noqa: A
     return {"at_handle": running & near & shut, "opening": running & ~shut}
 
 
+def _is_safety_leaf(name: str) -> bool:
+    """A recorded entry that is a safety leaf's trace (not a task leaf's, a follow ratio or a joint measure)."""
+    return name not in TASK_LEAVES and not name.startswith("ee_follow") and not name.endswith(("_to_limit", "_in_self_motion"))
+
+
 def leaf_weights(path: str, episodes: int, scene: SceneSpec = PAPER_SCENE, seed: int = 12345) -> dict[str, object]:
     """Per phase: the number of agent steps, per leaf the median trace, and the median ``ee_follow``."""
     samples: dict[str, dict[str, list[np.ndarray]]] = {}
@@ -119,8 +135,8 @@ def leaf_weights(path: str, episodes: int, scene: SceneSpec = PAPER_SCENE, seed:
         last_block = None
         for t, base, running in protocol_rollout(path, episodes, seed, scene):
             is_block = hasattr(base, "block_position")
-            measured = probe.measure() if t >= 0 else {}
-            if measured:
+            if t >= 0:
+                measured = {**probe.measure(), **_joint_margins(base)}
                 if is_block:
                     phases = _block_phases(base, last_block, running)
                 elif hasattr(base, "hinge_angle"):
@@ -136,13 +152,13 @@ def leaf_weights(path: str, episodes: int, scene: SceneSpec = PAPER_SCENE, seed:
     summary: dict[str, object] = {}
     for phase, bucket in samples.items():
         values = {name: np.concatenate(chunks) for name, chunks in bucket.items()}
-        steps = len(values["ee_follow"])
+        steps = len(next(iter(values.values())))
         medians = {name: round(float(np.median(v)), 4) if steps else None for name, v in values.items()}
-        attractor = values["ee_attractor"]
+        attractor = values.get("ee_attractor")  # absent for a run without the tree (VICES)
         outweighs = {
             f"{name}_outweighs_attractor": round(float((v > attractor).mean()), 4) if steps else None
             for name, v in values.items()
-            if name not in TASK_LEAVES and not name.startswith("ee_follow") and not name.endswith("_to_limit")
+            if attractor is not None and _is_safety_leaf(name)
         }
         in_band = {
             f"{name}_in_soft_band": round(float((v < SOFT_BAND).mean()), 4) if steps else None
