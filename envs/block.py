@@ -240,16 +240,6 @@ def block_observation(ee_pos: np.ndarray, ee_quat: np.ndarray, block_pos: np.nda
     return np.concatenate([ee_pos, np.asarray(ee_quat, dtype=np.float64), block_pos - ee_pos, goal_pos - block_pos], axis=-1)
 
 
-def joint_limit_distances(q: np.ndarray, robot: SerialRobot) -> np.ndarray:
-    """``[N, L]`` each limited joint's distance to its nearer limit (rad; negative past it) from ``q [N, n]``: the
-    entries the ``observe_joint_limits`` task option appends to the observation (``L``: the robot's limited joints,
-    in chain order)."""
-    limited = np.flatnonzero(robot.limited)
-    lower, upper = np.asarray(robot.joint_lower)[limited], np.asarray(robot.joint_upper)[limited]
-    angles = np.asarray(q, dtype=np.float64)[:, limited]
-    return np.minimum(angles - lower, upper - angles)
-
-
 # ---- task and obstacle sampling -----------------------------------------------------------------
 
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from envs import block, scene, workcell
 from envs.base import JacoBatchedEnv
-from rmp_torch.robots import jaco2
+from envs.safety import joint_limit_distances
 
 #: Sensor the block task adds (after the robot's): the block centre (``block_site``), world frame.
 SENSOR_BLOCK_POS = "block_pos"
@@ -70,7 +70,12 @@ class BlockEnv(JacoBatchedEnv):
 
     n_spheres = workcell.N_OBSTACLE_SLOTS  # the paper scene's; an instance's is its scene's
     n_planes = 1
-    observation_size = block.BLOCK_OBS_DIM
+
+    @property
+    def observation_size(self) -> int:
+        """13, plus the robot's limited joints with ``observe_joint_limits`` (read once the base env has its robot)."""
+        extra = int(np.count_nonzero(self.robot.limited)) if self.observe_joint_limits else 0
+        return block.BLOCK_OBS_DIM + extra
 
     def __init__(
         self,
@@ -88,9 +93,6 @@ class BlockEnv(JacoBatchedEnv):
         if not isinstance(observe_joint_limits, bool):
             raise ValueError(f"BlockEnv 'observe_joint_limits' must be true or false, got {observe_joint_limits!r}")
         self.observe_joint_limits = observe_joint_limits
-        if observe_joint_limits:
-            robot = kwargs["robot"] = kwargs.get("robot") or jaco2()
-            self.observation_size = block.BLOCK_OBS_DIM + int(np.count_nonzero(robot.limited))
         self.eval_obstacles = eval_obstacles
         config = reward_config if reward_config is not None else block.BlockReward()
         if h2c_scale is not None:
@@ -185,4 +187,4 @@ class BlockEnv(JacoBatchedEnv):
         out[:, 7:10] = self.block_position - self.arm.ee_position
         out[:, 10:13] = self.goal_position - self.block_position
         if self.observe_joint_limits:
-            out[:, 13:] = block.joint_limit_distances(self.arm.q, self.robot)
+            out[:, 13:] = joint_limit_distances(self.arm.q, self.robot)

@@ -85,6 +85,16 @@ def collision_kind_table(model: mujoco.MjModel, robot_geoms: np.ndarray, pair_ta
     return table
 
 
+def joint_limit_distances(q: np.ndarray, robot: SerialRobot) -> np.ndarray:
+    """``[N, L]`` each limited joint's distance to its nearer limit (rad; negative past it) from ``q [N, n]``: (the block
+    task's ``observe_joint_limits`` observation entries, the diagnostic scripts' joint margins) (``L``: the robot's limited joints,
+    in chain order)."""
+    limited = np.flatnonzero(robot.limited)
+    lower, upper = np.asarray(robot.joint_lower)[limited], np.asarray(robot.joint_upper)[limited]
+    angles = np.asarray(q, dtype=np.float64)[:, limited]
+    return np.minimum(angles - lower, upper - angles)
+
+
 def _forward_mujoco_warning(message: str) -> None:
     """MuJoCo's warnings as Python warnings: its default handler also appends them to ``MUJOCO_LOG.TXT`` in the working
     directory of whoever runs the env.  Divergence is detected from the warning counters, which count either way."""

@@ -37,6 +37,7 @@ import torch
 from protocol_rollout import protocol_rollout, report_checkpoints
 
 from envs.block import GOAL_TOLERANCE
+from envs.safety import joint_limit_distances
 from envs.scene_spec import PAPER_SCENE, SceneSpec
 from rmp_torch.control import RMPVICESController
 from rmp_torch.schema import tree_context
@@ -97,9 +98,8 @@ class _TreeProbe:
 
 def _joint_margins(base) -> dict[str, np.ndarray]:  # noqa: ANN001 - a task env
     """Per limited joint (1-based), ``[E]`` its distance to the nearer limit, rad, from the env's own state."""
-    robot, q = base.robot, base.arm.q
-    lower, upper = np.asarray(robot.joint_lower), np.asarray(robot.joint_upper)
-    return {f"joint_{j + 1}_to_limit": np.minimum(q[:, j] - lower[j], upper[j] - q[:, j]) for j in np.flatnonzero(robot.limited)}
+    distances = joint_limit_distances(base.arm.q, base.robot)
+    return {f"joint_{j + 1}_to_limit": distances[:, k] for k, j in enumerate(np.flatnonzero(base.robot.limited))}
 
 
 def _block_phases(base, last_block: np.ndarray, running: np.ndarray) -> dict[str, np.ndarray]:  # noqa: ANN001

@@ -33,6 +33,7 @@ from torchrl.envs.utils import check_env_specs  # noqa: E402
 from envs import block as block_task  # noqa: E402
 from envs.block_env import BlockEnv  # noqa: E402
 from envs.door_env import DoorEnv  # noqa: E402
+from envs.safety import joint_limit_distances  # noqa: E402
 from envs.traj import N_VIA  # noqa: E402
 from envs.traj_env import TrajFollowEnv  # noqa: E402
 from envs.warp_block import WarpBlockEnv  # noqa: E402
@@ -365,14 +366,14 @@ def test_block_pushing_matches_mujoco_c(warp_block: WarpBlockEnv) -> None:
 
 def test_block_observes_joint_limits_as_the_c_env() -> None:
     """``observe_joint_limits`` on MuJoCo Warp: 16 entries, the last 3 the limited joints' distances to their limits
-    from the world's own ``q`` (the C env's :func:`envs.block.joint_limit_distances`, float32)."""
+    from the world's own ``q`` (the C env's :func:`envs.safety.joint_limit_distances`, float32)."""
     env = WarpBlockEnv(2, device=DEVICE, seed=5, observe_joint_limits=True)
     assert env.observation_spec["observation"].shape[-1] == block_task.BLOCK_OBS_DIM + 3
     td = env.reset()
     td["action"] = td["robot", "bias"].clone()
     td = env.step(td)["next"]
     q = td["robot", "q"].double().cpu().numpy()
-    expected = block_task.joint_limit_distances(q, env.robot)
+    expected = joint_limit_distances(q, env.robot)
     np.testing.assert_allclose(td["observation"][:, block_task.BLOCK_OBS_DIM :].double().cpu().numpy(), expected, rtol=0, atol=1e-5)
 
 
