@@ -151,6 +151,14 @@ class BlockReward:
             ``w (d_c2g(t−1) − d_c2g(t))`` per control tick: it sums over an episode to ``w`` times the distance
             gained, pays nothing to an idle arm and charges a push the wrong way, where eq. 7's terms are flat
             (a potential-based shaping, Ng, Harada & Russell 1999, with the discount taken as 1 inside an episode).
+        joint_band_penalty: reward taken per agent step and limited joint at its limit (0: none, the paper's).  The
+            charge per agent step is ``joint_band_penalty · Σ_j max(0, 1 − d_j / joint_band)`` over the limited joints'
+            distances ``d_j`` to their nearer limit (rad): it rises linearly from 0 at ``joint_band`` to the full
+            charge at the limit.  Why: a joint-limit leaf stops a joint short of the env's joint-limit event, so a
+            policy behind an RMP tree is never charged for leaning on its limits (VICES's is, by the event), and
+            pushes on against the leaf; this term charges both controllers the same way.
+        joint_band: the width of that band inside each limit, rad (0.3: twice the default tree's 0.15 rad soft
+            margin, so that the charge starts before the leaf acts).
     """
 
     r_h2c: float = 1.0
@@ -159,11 +167,17 @@ class BlockReward:
     h2c_scale: float | None = None
     c2g_scale: float | None = None
     c2g_progress: float = 0.0
+    joint_band_penalty: float = 0.0
+    joint_band: float = 0.3
 
     def __post_init__(self) -> None:
         validate_block_weights(self.r_h2c, self.r_c2g, self.scale)
-        if not (np.isfinite(self.c2g_progress) and self.c2g_progress >= 0):
-            raise ValueError(f"c2g_progress must be finite and >= 0, got {self.c2g_progress}")
+        for name in ("c2g_progress", "joint_band_penalty"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if isinstance(self.joint_band, bool) or not (np.isfinite(self.joint_band) and self.joint_band > 0):
+            raise ValueError(f"joint_band must be finite and > 0 (rad), got {self.joint_band!r}")
         for name in ("h2c_scale", "c2g_scale"):
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):
@@ -216,6 +230,13 @@ def block_reward(
     d_h2c = np.asarray(d_h2c, dtype=np.float64)
     d_c2g = np.asarray(d_c2g, dtype=np.float64)
     return r_h2c * (1.0 - np.tanh(hand * d_h2c)) + r_c2g * (1.0 - np.tanh(goal * d_c2g))
+
+
+def joint_band_charge(distances: np.ndarray, band: float) -> np.ndarray:
+    """``[N]`` the joint-band term's depth ``Σ_j max(0, 1 − d_j / band)`` of ``distances [N, L]`` (rad, each limited
+    joint's distance to its nearer limit, :func:`envs.safety.joint_limit_distances`); a joint past its limit
+    (``d_j < 0``) counts more than 1, so the charge keeps rising."""
+    return np.clip(1.0 - np.asarray(distances, dtype=np.float64) / band, 0.0, None).sum(axis=-1)
 
 
 def block_success(d_c2g: np.ndarray) -> np.ndarray:

@@ -14,7 +14,8 @@ into :class:`~envs.base.JacoBatchedEnv`:
   limits after them);
 * reward, per control tick: :func:`envs.block.block_reward` (paper eq. 7, weights ``reward_config``,
   default :class:`envs.block.BlockReward`) of the new state divided by ``ticks_per_agent_step`` (an
-  agent step sums to eq. 7's per-step value) plus the base env's safety penalties;
+  agent step sums to eq. 7's per-step value), the optional progress and joint-band terms, plus the base env's
+  safety penalties;
   success (block centre within :data:`envs.block.GOAL_TOLERANCE` of the goal) terminates the episode
   (``terminate_on_success=False``: it runs on to the time limit, as the paper's);
 * allowed contacts: the hand (:data:`envs.workcell.HAND_GEOMS`) on the block (:data:`envs.block.BLOCK_TASK_GEOMS`);
@@ -57,6 +58,9 @@ class BlockEnv(JacoBatchedEnv):
             ``reward_config``), set as ``task.env_kwargs.c2g_scale=5``.
         c2g_progress: reward per metre of the block's progress towards the goal
             (:attr:`envs.block.BlockReward.c2g_progress`; ``None``: that of ``reward_config``).
+        joint_band_penalty: the joint-band charge per agent step (:attr:`envs.block.BlockReward.joint_band_penalty`;
+            ``None``: that of ``reward_config``), set as ``task.env_kwargs.joint_band_penalty=4``.
+        joint_band: that band's width, rad (:attr:`envs.block.BlockReward.joint_band`; ``None``: that of ``reward_config``).
         terminate_on_success: end the episode when the block reaches the goal (default).  ``False`` keeps it
             running to the time limit, as the paper's episodes (only collisions and joint-limit events end them):
             with no success bonus, ending there forfeits the reward of holding the block at the goal.
@@ -86,6 +90,8 @@ class BlockEnv(JacoBatchedEnv):
         h2c_scale: float | None = None,
         c2g_scale: float | None = None,
         c2g_progress: float | None = None,
+        joint_band_penalty: float | None = None,
+        joint_band: float | None = None,
         terminate_on_success: bool = True,
         observe_joint_limits: bool = False,
         **kwargs,
@@ -99,8 +105,11 @@ class BlockEnv(JacoBatchedEnv):
             config = dataclasses.replace(config, h2c_scale=float(h2c_scale))
         if c2g_scale is not None:
             config = dataclasses.replace(config, c2g_scale=float(c2g_scale))
-        if c2g_progress is not None:
-            config = dataclasses.replace(config, c2g_progress=float(c2g_progress))
+        for name, value in (("c2g_progress", c2g_progress), ("joint_band_penalty", joint_band_penalty), ("joint_band", joint_band)):
+            if value is not None:
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ValueError(f"BlockEnv '{name}' must be a number, got {value!r}")
+                config = dataclasses.replace(config, **{name: float(value)})
         self.reward_config = config
         self.terminate_on_success = bool(terminate_on_success)
         kwargs.setdefault("base_pos", tuple(workcell.BASE_POS))
@@ -176,6 +185,9 @@ class BlockEnv(JacoBatchedEnv):
         reward = block.block_reward(d_h2c, d_c2g, c.r_h2c, c.r_c2g, c.scale, c.h2c_scale, c.c2g_scale) / self.ticks_per_agent_step
         if c.c2g_progress:
             reward = reward + c.c2g_progress * (self._last_c2g - d_c2g)
+        if c.joint_band_penalty:
+            depth = block.joint_band_charge(joint_limit_distances(self.arm.q, self.robot), c.joint_band)
+            reward = reward - c.joint_band_penalty * depth / self.ticks_per_agent_step
         self._last_c2g[:] = d_c2g
         success = block.block_success(d_c2g) if self.terminate_on_success else np.zeros(self.num_envs, dtype=bool)
         return reward, success

@@ -3,7 +3,7 @@
 
 Same work cell, free-jointed cube, observation ``[N, 13]`` (EE position, quaternion with ``w ≥ 0``, block − EE,
 goal − block; ``[N, 16]`` with ``observe_joint_limits``), per-tick reward (paper eq. 7 over ``ticks_per_agent_step``,
-the ``h2c_scale`` and ``c2g_scale`` options), success
+the ``h2c_scale``, ``c2g_scale``, ``c2g_progress`` and ``joint_band_penalty`` options), success
 (the block within :data:`envs.block.GOAL_TOLERANCE` of the goal; ``terminate_on_success``), allowed contacts (hand on
 block) and table plane as the C env; see :mod:`envs.block_env`.  The block's start is uniform in
 :data:`envs.block.BLOCK_START_REGION` and the goal at a distance uniform in :data:`envs.block.GOAL_DISTANCE` in a
@@ -130,6 +130,9 @@ class WarpBlockEnv(WarpJacoEnv):
         reward = reward / self.ticks_per_agent_step
         if c.c2g_progress:
             reward = reward + c.c2g_progress * (self._last_c2g - d_c2g)
+        if c.joint_band_penalty:  # the C env's joint-band charge (envs.block.joint_band_charge), on the device
+            depth = torch.clamp(1.0 - self._joint_distances() / c.joint_band, min=0.0).sum(dim=-1)
+            reward = reward - c.joint_band_penalty * depth / self.ticks_per_agent_step
         self._last_c2g.copy_(d_c2g)
         success = d_c2g < block.GOAL_TOLERANCE
         if not self.terminate_on_success:
@@ -143,6 +146,10 @@ class WarpBlockEnv(WarpJacoEnv):
         ee, cube = self.ee_position, self.block_position
         parts = [ee, quat, cube - ee, self.goal_position - cube]
         if self.host.observe_joint_limits:  # the limited joints' distances to the nearer limit, as the C env
-            angles = self.q[:, self._limited]
-            parts.append(torch.minimum(angles - self._joint_lower, self._joint_upper - angles))
+            parts.append(self._joint_distances())
         return torch.cat(parts, dim=1)
+
+    def _joint_distances(self) -> torch.Tensor:
+        """``[N, L]`` the limited joints' distances to their nearer limit, rad (:func:`envs.safety.joint_limit_distances`)."""
+        angles = self.q[:, self._limited]
+        return torch.minimum(angles - self._joint_lower, self._joint_upper - angles)

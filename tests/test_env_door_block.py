@@ -300,6 +300,51 @@ def test_block_observes_joint_limits_from_mujoco_state() -> None:
         BlockEnv(1, observe_joint_limits="yes")
 
 
+def test_joint_band_charge_closed_form() -> None:
+    """``joint_band_charge``: 0 outside the band, linear inside it, 1 per joint at its limit and more past it."""
+    band = 0.3
+    d = np.array([[1.0, 0.3, 0.15], [0.0, -0.03, 2.0]])
+    np.testing.assert_allclose(B.joint_band_charge(d, band), [0.5, 1.0 + 1.1], rtol=0, atol=1e-15)
+
+
+def test_block_joint_band_charges_from_mujoco_state() -> None:
+    """``joint_band_penalty``: under the same random torques the charged env's reward per tick is the plain env's less
+    ``w Σ_j max(0, 1 − d_j / band) / T``, with ``d_j`` each limited joint's distance to the nearer end of MuJoCo's
+    ``jnt_range`` (a band of 1.5 rad reaches the start posture's wrist and elbow); bad values are refused by name."""
+    w, band = 4.0, 1.5
+    plain = BlockEnv(3, seed=8, dtype=torch.float64, terminate_on_success=False)
+    charged = BlockEnv(3, seed=8, dtype=torch.float64, terminate_on_success=False, joint_band_penalty=w, joint_band=band)
+    model = charged.model
+    limited = [j for j in range(charged.robot.dof) if model.jnt_limited[j]]
+    gen_plain, gen_charged = (torch.Generator().manual_seed(3) for _ in range(2))
+    td_plain, td_charged = plain.reset(), charged.reset()
+    charges = []
+    for _ in range(5):
+        for td, gen in ((td_plain, gen_plain), (td_charged, gen_charged)):
+            td["action"] = td["robot", "bias"] + 3.0 * torch.randn(3, DOF, generator=gen, dtype=torch.float64)
+        out_plain, out_charged = plain.step(td_plain)["next"], charged.step(td_charged)["next"]
+        q = np.stack([[data.qpos[model.jnt_qposadr[j]] for j in limited] for data in charged.datas])
+        d = np.minimum(q - model.jnt_range[limited, 0], model.jnt_range[limited, 1] - q)
+        expected = -w * np.clip(1.0 - d / band, 0.0, None).sum(-1) / charged.ticks_per_agent_step
+        got = (out_charged["reward"] - out_plain["reward"])[:, 0].numpy()
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
+        charges.append(got)
+        td_plain, td_charged = out_plain, out_charged
+    assert (np.array(charges) < -0.05).all()  # the band reaches the start posture: a charge that can fail
+    # the default band (0.3 rad) does not reach the start posture: no charge at reset
+    far = BlockEnv(2, seed=8, dtype=torch.float64, joint_band_penalty=w)
+    base = BlockEnv(2, seed=8, dtype=torch.float64)
+    for e in (far, base):
+        e.reset()
+    np.testing.assert_allclose(
+        far.step(hold(far.current_state()))["next"]["reward"].numpy(), base.step(hold(base.current_state()))["next"]["reward"].numpy()
+    )
+    refused = {"joint_band_penalty": -1.0, "joint_band": 0.0}
+    for name, value in (*refused.items(), ("joint_band", True), ("joint_band_penalty", "4")):
+        with pytest.raises(ValueError, match=name):
+            BlockEnv(1, **{name: value})
+
+
 # ---- the door plane follows the hinge -------------------------------------------------------------
 def _panel_front_point(env: DoorEnv, i: int) -> np.ndarray:
     """Centre of the door panel's front (robot-side) face, from MuJoCo's geom frame."""

@@ -402,6 +402,28 @@ def test_block_progress_term_as_the_c_env(warp_block: WarpBlockEnv) -> None:
         warp_block.reward_config = plain
 
 
+def test_block_joint_band_charge_as_the_c_env(warp_block: WarpBlockEnv) -> None:
+    """``joint_band_penalty``: per tick the reward is eq. 7's less ``w Σ_j max(0, 1 − d_j / band) / T`` from the world's
+    own ``q`` (the C env's :func:`envs.block.joint_band_charge` over :func:`envs.safety.joint_limit_distances`)."""
+    w, band, plain = 4.0, 1.5, warp_block.reward_config
+    warp_block.reset()
+    try:
+        warp_block.reward_config = dataclasses.replace(plain, joint_band_penalty=w, joint_band=band)
+        for _ in range(3):
+            td = warp_block.current_state()
+            td["action"] = td["robot", "bias"].clone()
+            out = warp_block.step(td)["next"]
+            reward = out["reward"][:, 0].double().cpu()
+            d_h2c, d_c2g = (d.double().cpu() for d in warp_block.distances())
+            eq7 = torch.as_tensor(block_task.block_reward(d_h2c.numpy(), d_c2g.numpy())) / warp_block.ticks_per_agent_step
+            depth = block_task.joint_band_charge(joint_limit_distances(out["robot", "q"].double().cpu().numpy(), warp_block.robot), band)
+            charge = torch.as_tensor(-w * depth / warp_block.ticks_per_agent_step)
+            assert (charge < -0.05).all()
+            torch.testing.assert_close(reward - eq7, charge, rtol=0, atol=2e-4)
+    finally:
+        warp_block.reward_config = plain
+
+
 # ---- door opening ----------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def warp_door() -> WarpDoorEnv:
