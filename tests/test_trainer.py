@@ -138,6 +138,21 @@ def test_bad_configs_fail_naming_the_field(overrides, field, tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
+def test_a_controller_option_of_the_controller_class_is_accepted():
+    """``controller.kwargs`` may name the controller's own keywords, which the transform passes on to it (VICES's
+    ``uncouple_pos_ori``, ``null_stiffness``); the transform built from the config carries them, and a typo is refused."""
+    from trainers.environment import make_env
+
+    options = ["+controller.kwargs.uncouple_pos_ori=false", "+controller.kwargs.null_stiffness=5.0"]
+    cfg = compose_config("train", ["controller=vices", *options])
+    validate_train_config(cfg)
+    env = make_env(cfg, 1, seed=0)
+    controller = next(t for t in env.transform if hasattr(t, "controller")).controller
+    assert controller.uncouple_pos_ori is False and controller.null_stiffness == 5.0
+    with pytest.raises(ConfigError, match=r"controller\.kwargs\.uncouple_pos"):
+        validate_train_config(compose_config("train", ["controller=vices", "+controller.kwargs.uncouple_pos=false"]))
+
+
 def test_a_task_env_option_of_the_task_class_is_accepted():
     """``task.env_kwargs`` may name the task env's own keywords (not only the base env's): the block's reward options."""
     overrides = ["task=block", "+task.env_kwargs.h2c_scale=5.0", "+task.env_kwargs.terminate_on_success=false"]

@@ -227,7 +227,9 @@ def _validate_controller(cfg: DictConfig) -> None:
     policy = cfg.controller.get("policy", None)
     if kind != INVERSE_DYNAMICS:
         transform = {"vices": VICESTransform, "rmp_vices": RMPVICESTransform}[kind]
-        _check_kwargs("controller.kwargs", cfg.controller.kwargs, [transform.__init__, ControllerTransform.__init__])
+        # ControllerTransform passes its **controller_options on to the controller class: its keywords are options too
+        built = [klass.__init__ for klass in transform.controller_class.__mro__ if "__init__" in vars(klass)]
+        _check_kwargs("controller.kwargs", cfg.controller.kwargs, [transform.__init__, ControllerTransform.__init__, *built])
         _check_shape_only(cfg, "controller.kwargs", needs="controller.kwargs.learn_metric")
         if policy is not None:  # silently ignored otherwise: the MLP actor is configured by 'model'
             raise ConfigError(f"'controller.policy' is only read by controller.kind={INVERSE_DYNAMICS!r} (this is {kind!r})")
