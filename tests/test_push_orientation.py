@@ -1,0 +1,91 @@
+"""Does a controller hold the hand's orientation while the hand presses on the block?
+
+The VICES action's rotation is a delta from the hand's orientation at the start of each agent step, so an action
+that asks for no rotation holds whatever orientation the hand has reached.  Pressed against the block (the goal
+position 5 cm beyond the block's centre every agent step, so the hand stays blocked), a torque law whose
+translational command produces a moment about the contact pivots the hand, and the pivot accumulates from step to
+step.  Three laws, each from the same start and actions:
+
+* VICES with robosuite's uncoupled ``Λ_pos`` / ``Λ_ori`` (the default): the position part is a pure force at the
+  end effector; the hand holds its orientation.
+* VICES with one coupled 6×6 ``Λ`` (``uncouple_pos_ori=False``): the dynamically consistent law, ``J q̈ = ẍ_des``
+  exactly in free space; blocked, it pivots.
+* the RMP tree (``τ = M q̈ + b``) with only its attractors and joint damping: the same ``J q̈ = ẍ_des`` in free space,
+  and the same pivot as the coupled VICES law (the second implementation here).  With its joint-limit leaf (the
+  default tree) the pivot stops at the wrist's soft limit, which is what brakes trained RMP-VICES pushes
+  (RESULTS.md §1, "Why RMP-VICES's push stops at the wrist").  The strict ``xfail`` turns red when a tree or command
+  change makes the tree hold the hand.
+
+Oracles: the hand's orientation (MuJoCo's end-effector quaternion) against its start, the coupled VICES law against the
+tree, and the free-space case, where every law holds the hand.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from envs.block_env import BlockEnv
+from envs.safety import joint_limit_distances
+from rmp_torch.controllers import POSITION_SCALE
+from rmp_torch.transforms import controlled_env
+
+STEPS = 40  # agent steps of the blocked push
+ENVS = 2
+#: the tree with only the attractors and the joint damping (no spheres, planes or joint-limit leaf)
+ATTRACTORS_ONLY = {"planes": False, "spheres": False, "joint_limits": False}
+
+
+def pressed_tilt(controller: str, free: bool = False, **kwargs) -> tuple[np.ndarray, np.ndarray]:
+    """``(tilt [ENVS] rad, wrist's distance to its limit [ENVS] rad)`` after :data:`STEPS` agent steps of actions that ask
+    for the hand 5 cm beyond the block's centre and no rotation, at the middle stiffness.  ``free``: the block moved off
+    the table and the same actions aim at a point 10 cm ahead of and below the start (no contact)."""
+    base = BlockEnv(ENVS, seed=3, dtype=torch.float64)
+    env = controlled_env(base, controller, **kwargs)
+    td = env.reset()
+    start = base.arm.ee_quat.copy()
+    if free:
+        base.set_task(range(ENVS), np.tile([0.0, -0.9, 0.85], (ENVS, 1)), np.tile([0.0, -0.8, 0.85], (ENVS, 1)))
+        td = base.current_state()
+        target = base.arm.ee_position + np.array([0.10, 0.0, -0.10])
+    with torch.no_grad():
+        for _ in range(STEPS):
+            aim = target if free else base.block_position
+            action = torch.zeros(ENVS, 12, dtype=torch.float64)
+            action[:, :3] = torch.as_tensor((aim - base.arm.ee_position) / POSITION_SCALE).clamp(-1.0, 1.0)
+            td["action"] = action
+            td = env.step(td)["next"]
+    tilt = 2.0 * np.arccos(np.clip(np.abs(np.einsum("ni,ni->n", base.arm.ee_quat, start)), 0.0, 1.0))
+    wrist = joint_limit_distances(base.arm.q, base.robot)[:, -1]
+    env.close()
+    return tilt, wrist
+
+
+def test_uncoupled_vices_holds_the_pressed_hand() -> None:
+    tilt, _ = pressed_tilt("vices")
+    assert (tilt < 0.1).all(), tilt
+
+
+def test_coupled_laws_pivot_the_pressed_hand_alike() -> None:
+    """The coupled VICES law and the attractor-only tree pivot the hand by the same angle (within 0.05 rad), far more
+    than the uncoupled law (≈ 0.6 against 0.04 rad; the two agree to 0.01 rad here); the wrist heads for its limit."""
+    coupled, _ = pressed_tilt("vices", uncouple_pos_ori=False)
+    tree, wrist = pressed_tilt("rmp_vices", tree_options=ATTRACTORS_ONLY)
+    assert (coupled > 0.4).all() and (tree > 0.4).all(), (coupled, tree)
+    np.testing.assert_allclose(tree, coupled, rtol=0, atol=0.05)
+    assert (wrist < 1.0).all(), wrist  # from ≈ 1.4 rad at the start
+
+
+def test_every_law_holds_the_free_hand() -> None:
+    """Without contact the same kind of actions leave every law's hand within 0.12 rad of its start (the uncoupled law is
+    not exact in free space: 0.08 rad here; the coupled laws 0.01)."""
+    for controller, kwargs in (("vices", {}), ("vices", {"uncouple_pos_ori": False}), ("rmp_vices", {"tree_options": ATTRACTORS_ONLY})):
+        tilt, _ = pressed_tilt(controller, free=True, **kwargs)
+        assert (tilt < 0.12).all(), (controller, kwargs, tilt)
+
+
+@pytest.mark.xfail(strict=True, reason="the RMP tree's τ = M q̈ pivots a pressed hand (the coupled operational-space law)")
+def test_the_default_tree_holds_the_pressed_hand() -> None:
+    tilt, _ = pressed_tilt("rmp_vices", tree_options={"collision": {"cutoff": 0.05}})
+    assert (tilt < 0.1).all(), tilt
