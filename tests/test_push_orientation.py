@@ -13,8 +13,9 @@ step.  Three laws, each from the same start and actions:
 * the RMP tree (``τ = M q̈ + b``) with only its attractors and joint damping: the same ``J q̈ = ẍ_des`` in free space,
   and the same pivot as the coupled VICES law (the second implementation here).  With its joint-limit leaf (the
   default tree) the pivot stops at the wrist's soft limit, which is what brakes trained RMP-VICES pushes
-  (RESULTS.md §1, "Why RMP-VICES's push stops at the wrist").  The strict ``xfail`` turns red when a tree or command
-  change makes the tree hold the hand.
+  (RESULTS.md §8, "Why RMP-VICES's push stops at the wrist").  Told to return to the start orientation every agent
+  step, the tree holds the hand.  The strict ``xfail`` turns red when a tree or command change makes the tree hold
+  the hand under the plain actions.
 
 Oracles: the hand's orientation (MuJoCo's end-effector quaternion) against its start, the coupled VICES law against the
 tree, and the free-space case, where every law holds the hand.
@@ -28,7 +29,8 @@ import torch
 
 from envs.block_env import BlockEnv
 from envs.safety import joint_limit_distances
-from rmp_torch.controllers import POSITION_SCALE
+from rmp_torch.controllers import POSITION_SCALE, ROTATION_SCALE
+from rmp_torch.leaves import orientation_error
 from rmp_torch.transforms import controlled_env
 
 STEPS = 40  # agent steps of the blocked push
@@ -37,14 +39,15 @@ ENVS = 2
 ATTRACTORS_ONLY = {"planes": False, "spheres": False, "joint_limits": False}
 
 
-def pressed_tilt(controller: str, free: bool = False, **kwargs) -> tuple[np.ndarray, np.ndarray]:
+def pressed_tilt(controller: str, free: bool = False, correct: bool = False, **kwargs) -> tuple[np.ndarray, np.ndarray]:
     """``(tilt [ENVS] rad, wrist's distance to its limit [ENVS] rad)`` after :data:`STEPS` agent steps of actions that ask
     for the hand 5 cm beyond the block's centre and no rotation, at the middle stiffness.  ``free``: the block moved off
-    the table and the same actions aim at a point 10 cm ahead of and below the start (no contact)."""
+    the table and the same actions aim at a point 10 cm ahead of and below the start (no contact).  ``correct``: the
+    rotation part asks for the start orientation instead (the error to it, as a held goal would)."""
     base = BlockEnv(ENVS, seed=3, dtype=torch.float64)
     env = controlled_env(base, controller, **kwargs)
     td = env.reset()
-    start = base.arm.ee_quat.copy()
+    start, start_rotation = base.arm.ee_quat.copy(), td["robot", "ee_rotation"].clone()
     if free:
         base.set_task(range(ENVS), np.tile([0.0, -0.9, 0.85], (ENVS, 1)), np.tile([0.0, -0.8, 0.85], (ENVS, 1)))
         td = base.current_state()
@@ -54,6 +57,8 @@ def pressed_tilt(controller: str, free: bool = False, **kwargs) -> tuple[np.ndar
             aim = target if free else base.block_position
             action = torch.zeros(ENVS, 12, dtype=torch.float64)
             action[:, :3] = torch.as_tensor((aim - base.arm.ee_position) / POSITION_SCALE).clamp(-1.0, 1.0)
+            if correct:
+                action[:, 3:6] = (orientation_error(td["robot", "ee_rotation"], start_rotation) / ROTATION_SCALE).clamp(-1.0, 1.0)
             td["action"] = action
             td = env.step(td)["next"]
     tilt = 2.0 * np.arccos(np.clip(np.abs(np.einsum("ni,ni->n", base.arm.ee_quat, start)), 0.0, 1.0))
@@ -83,6 +88,13 @@ def test_every_law_holds_the_free_hand() -> None:
     for controller, kwargs in (("vices", {}), ("vices", {"uncouple_pos_ori": False}), ("rmp_vices", {"tree_options": ATTRACTORS_ONLY})):
         tilt, _ = pressed_tilt(controller, free=True, **kwargs)
         assert (tilt < 0.12).all(), (controller, kwargs, tilt)
+
+
+def test_the_default_tree_holds_a_pressed_hand_told_to() -> None:
+    """With the rotation part asking back for the start orientation every agent step, the default tree holds the pressed
+    hand (0.04 rad, the wrist ≈ 1.6 rad from its limit): a policy can hold it through the tree, but must learn to."""
+    tilt, wrist = pressed_tilt("rmp_vices", correct=True, tree_options={"collision": {"cutoff": 0.05}})
+    assert (tilt < 0.1).all() and (wrist > 1.2).all(), (tilt, wrist)
 
 
 @pytest.mark.xfail(strict=True, reason="the RMP tree's τ = M q̈ pivots a pressed hand (the coupled operational-space law)")
