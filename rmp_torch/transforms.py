@@ -38,9 +38,11 @@ agent's actions, not torques.
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import torch
+from pytorch_kinematics.transforms import matrix_to_axis_angle
 from tensordict import TensorDictBase
 from torch import Tensor
 from torchrl.data import Bounded, Composite, Unbounded
@@ -74,6 +76,7 @@ from rmp_torch.schema import CONTROLLER, OBSTACLE_KEYS, OPTIONAL_OBSTACLE_KEYS, 
 from rmp_torch.tree import RMPTree
 from rmp_torch.tree_config import DEFAULT_TREE_OPTIONS as DEFAULT_TREE_OPTIONS  # re-exported: its historic home
 from rmp_torch.tree_config import RMPVICESTreeConfig
+from rmp_torch.vec import axis_angle_to_matrix
 
 #: The held command, written by a controller on the first tick of an agent step.
 GOAL_KEYS = tuple((CONTROLLER, name) for name in GOAL_NAMES)
@@ -82,6 +85,8 @@ METRIC_KEYS = tuple((CONTROLLER, name) for name in METRIC_NAMES)
 #: The held joint acceleration of :class:`InverseDynamicsTransform` (absent otherwise).
 HELD_ACCELERATION_KEY = (CONTROLLER, ACCELERATION_NAME)
 CLIPPED_KEY = ("controller", "clipped_fraction")
+#: The orientation goal carried from one agent step to the next (``hold_rotation_goal=True``), ``[*B, 3, 3]`` world.
+HELD_ROTATION_KEY = (CONTROLLER, "held_goal_rotation")
 #: A caller's partial-step mask, kept by :class:`AgentRateTransform` for its later ticks.
 _CALLER_STEP_KEY = "_agent_rate_step"
 
@@ -108,6 +113,14 @@ class ControllerTransform(Transform):
         robot_key, obstacles_key: sub-tensordicts holding the controller's state.
         compute_dtype: dtype of the controller's arithmetic (``None``: the state's dtype); torques are
             cast back to the state's dtype.
+        hold_rotation_goal: apply the action's rotation to the last agent step's orientation goal instead of the
+            hand's reached orientation (the VICES default, ``False``), carried in :data:`HELD_ROTATION_KEY` and set
+            to the hand's orientation at reset.  Why: re-anchored every agent step, the goal follows whatever the hand
+            has reached, so a hand pivoted by contact stays pivoted; the RMP tree's ``τ = M q̈`` (the coupled
+            operational-space law) pivots a hand pressed on the block until the wrist meets its limit
+            (``tests/test_push_orientation.py``).  A held goal keeps the attractor pulling back.
+        max_rotation_lag: with ``hold_rotation_goal``, the held goal is first brought within this angle (rad) of the
+            reached orientation, so that a goal the hand cannot follow does not wind up.
         controller_options: the controller class's keyword arguments (e.g. ``position_scale``, ``rotation_scale``,
             ``stiffness_range``: the action scaling, docs/maths.md §6).
     """
@@ -124,9 +137,16 @@ class ControllerTransform(Transform):
         robot_key: str = "robot",
         obstacles_key: str = "obstacles",
         compute_dtype: torch.dtype | None = None,
+        hold_rotation_goal: bool = False,
+        max_rotation_lag: float = 0.5,
         **controller_options: object,
     ) -> None:
         super().__init__(in_keys=[], out_keys=[], in_keys_inv=[action_key], out_keys_inv=[action_key])
+        if not isinstance(hold_rotation_goal, bool):
+            raise ValueError(f"'hold_rotation_goal' must be true or false, got {hold_rotation_goal!r}")
+        if isinstance(max_rotation_lag, bool) or not (isinstance(max_rotation_lag, (int, float)) and 0 < max_rotation_lag < math.pi):
+            raise ValueError(f"'max_rotation_lag' must be an angle in (0, π) rad, got {max_rotation_lag!r}")
+        self.hold_rotation_goal, self.max_rotation_lag = hold_rotation_goal, float(max_rotation_lag)
         if controller is None:
             controller = self.controller_class(robot if robot is not None else jaco2(), **controller_options)
         elif controller_options:
@@ -206,7 +226,7 @@ class ControllerTransform(Transform):
         else:
             action = _get(tensordict, self.action_key, type(self).__name__)
             check_tensor(f"'{self.action_key}' ({self.action_label})", action, (self.action_size,), state["q"].shape[:-1])
-            command = self.command_from_action(action, state)
+            command = self.command_from_action(action, self._command_state(tensordict, state))
             for key in self.command_keys:
                 tensordict.set(key, command[key[-1]])
         torque = self.torques(state, command)
@@ -215,15 +235,38 @@ class ControllerTransform(Transform):
         tensordict.set(CLIPPED_KEY, fraction[..., None].to(out_dtype))
         return tensordict
 
+    def _command_state(self, tensordict: TensorDictBase, state: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The state the command is built from: with ``hold_rotation_goal``, ``ee_rotation`` is the held goal (brought
+        within ``max_rotation_lag`` of the reached orientation), so the action's rotation applies to it."""
+        held = tensordict.get(HELD_ROTATION_KEY, None) if self.hold_rotation_goal else None
+        if held is None:
+            return state
+        reached = state["ee_rotation"]
+        lag = matrix_to_axis_angle(held.to(reached) @ reached.transpose(-1, -2))  # [*B, 3] world: reached → held
+        angle = lag.norm(dim=-1, keepdim=True)
+        lag = lag * torch.clamp(self.max_rotation_lag / angle.clamp_min(1e-12), max=1.0)
+        return {**state, "ee_rotation": axis_angle_to_matrix(lag) @ reached}
+
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         fraction = tensordict.get(CLIPPED_KEY, None)
         if fraction is not None:
             next_tensordict.set(CLIPPED_KEY, fraction)
+        if self.hold_rotation_goal:
+            goal = tensordict.get((CONTROLLER, "goal_rotation"), None)
+            if goal is not None:
+                next_tensordict.set(HELD_ROTATION_KEY, goal.to(next_tensordict.get((self.robot_key, "ee_rotation")).dtype))
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         q = tensordict_reset.get((self.robot_key, "q"))
         tensordict_reset.set(CLIPPED_KEY, torch.zeros(*q.shape[:-1], 1, dtype=q.dtype, device=q.device))
+        if self.hold_rotation_goal:  # the reset envs' goal is their hand's orientation; the others keep theirs
+            reached = tensordict_reset.get((self.robot_key, "ee_rotation"))
+            previous = None if tensordict is None else tensordict.get(HELD_ROTATION_KEY, None)
+            mask = None if tensordict is None else tensordict.get("_reset", None)
+            if previous is not None and mask is not None:
+                reached = torch.where(mask.reshape(*mask.shape[: q.dim() - 1], 1, 1).to(torch.bool), reached, previous.to(reached))
+            tensordict_reset.set(HELD_ROTATION_KEY, reached.clone())
         return tensordict_reset
 
     def transform_action_spec(self, action_spec: Composite) -> Composite:
@@ -243,6 +286,8 @@ class ControllerTransform(Transform):
         if "controller" not in observation_spec.keys():
             observation_spec["controller"] = Composite(shape=batch, device=q_spec.device)
         observation_spec[CLIPPED_KEY] = Unbounded(shape=(*batch, 1), dtype=q_spec.dtype, device=q_spec.device)
+        if self.hold_rotation_goal:
+            observation_spec[HELD_ROTATION_KEY] = Unbounded(shape=(*batch, 3, 3), dtype=q_spec.dtype, device=q_spec.device)
         return observation_spec
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

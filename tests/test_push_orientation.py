@@ -14,8 +14,9 @@ step.  Three laws, each from the same start and actions:
   and the same pivot as the coupled VICES law (the second implementation here).  With its joint-limit leaf (the
   default tree) the pivot stops at the wrist's soft limit, which is what brakes trained RMP-VICES pushes
   (RESULTS.md §8, "Why RMP-VICES's push stops at the wrist").  Told to return to the start orientation every agent
-  step, the tree holds the hand.  The strict ``xfail`` turns red when a tree or command change makes the tree hold
-  the hand under the plain actions.
+  step, the tree holds the hand, and so it does with ``hold_rotation_goal=True`` (the transforms' option: the action's
+  rotation applies to the last goal).  The strict ``xfail`` turns red when a tree change makes the default tree hold
+  the hand under the plain actions with the re-anchored goal.
 
 Oracles: the hand's orientation (MuJoCo's end-effector quaternion) against its start, the coupled VICES law against the
 tree, and the free-space case, where every law holds the hand.
@@ -94,6 +95,15 @@ def test_the_default_tree_holds_a_pressed_hand_told_to() -> None:
     """With the rotation part asking back for the start orientation every agent step, the default tree holds the pressed
     hand (0.04 rad, the wrist ≈ 1.6 rad from its limit): a policy can hold it through the tree, but must learn to."""
     tilt, wrist = pressed_tilt("rmp_vices", correct=True, tree_options={"collision": {"cutoff": 0.05}})
+    assert (tilt < 0.1).all() and (wrist > 1.2).all(), (tilt, wrist)
+
+
+@pytest.mark.parametrize("controller", ["rmp_vices", "vices"])
+def test_a_held_rotation_goal_holds_the_pressed_hand(controller: str) -> None:
+    """``hold_rotation_goal=True``: the action's rotation applies to the last goal, so the plain actions' "no rotation"
+    holds the start orientation, and the default tree and the coupled VICES law hold the pressed hand (0.04 rad)."""
+    kwargs = {"tree_options": {"collision": {"cutoff": 0.05}}} if controller == "rmp_vices" else {"uncouple_pos_ori": False}
+    tilt, wrist = pressed_tilt(controller, hold_rotation_goal=True, **kwargs)
     assert (tilt < 0.1).all() and (wrist > 1.2).all(), (tilt, wrist)
 
 

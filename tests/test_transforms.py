@@ -407,3 +407,78 @@ def test_an_agent_step_reports_the_pair_of_its_hardest_contact() -> None:
     torch.testing.assert_close(out["safety", "collision_force"], torch.full((2, 1), 9.0))
     assert out["safety", "collision_geoms"].tolist() == [[11, 11], [11, 11]]
     assert out["safety", "collision_kind"].tolist() == [[1], [1]]
+
+
+# ---------------------------------------------------------------------------------------------
+# the held orientation goal (hold_rotation_goal)
+# ---------------------------------------------------------------------------------------------
+def _rotation_angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``[*B]`` the angle (rad) of the rotation between rotation matrices ``a`` and ``b`` ``[*B, 3, 3]``."""
+    trace = (a.transpose(-1, -2) @ b).diagonal(dim1=-2, dim2=-1).sum(-1)
+    return torch.arccos(((trace - 1.0) / 2.0).clamp(-1.0, 1.0))
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_held_rotation_goal_composes_the_actions_from_the_reset_orientation(kind: str) -> None:
+    """``hold_rotation_goal``: at reset the held goal is the hand's orientation; each agent step's goal is
+    ``Exp(Δr) · held`` (the product of the rotation actions from the reset orientation, where the hand keeps within
+    ``max_rotation_lag``); the specs hold the entry."""
+    from rmp_torch.controllers import ROTATION_SCALE
+    from rmp_torch.transforms import HELD_ROTATION_KEY
+    from rmp_torch.vec import axis_angle_to_matrix
+
+    env = controlled_env(make_base(2), kind, ticks=3, hold_rotation_goal=True)
+    check_env_specs(env)
+    td = env.reset()
+    torch.testing.assert_close(td[HELD_ROTATION_KEY], td["robot", "ee_rotation"], rtol=0, atol=0)
+    expected = td["robot", "ee_rotation"].clone()
+    gen = torch.Generator().manual_seed(4)
+    for _ in range(4):
+        action = torch.zeros(2, 12, dtype=torch.float64)
+        action[:, 3:6] = 0.3 * torch.rand(2, 3, generator=gen, dtype=torch.float64) - 0.15
+        td["action"] = action
+        td = env.step(td)["next"]
+        expected = axis_angle_to_matrix(ROTATION_SCALE * action[:, 3:6]) @ expected
+        assert (_rotation_angle(expected, td["robot", "ee_rotation"]) < 0.5).all()  # within the lag: composed exactly
+        torch.testing.assert_close(td[HELD_ROTATION_KEY], expected, rtol=0, atol=1e-12)
+    # the VICES default re-anchors: the goal is Exp(Δr) · the reached orientation, and no entry is carried
+    plain = controlled_env(make_base(2), kind, ticks=3)
+    assert HELD_ROTATION_KEY not in plain.reset().keys(True, True)
+
+
+def test_held_rotation_goal_is_brought_within_the_lag() -> None:
+    """A held goal 1.2 rad from the hand is brought to ``max_rotation_lag`` (0.5 rad) of it before the action applies:
+    with no rotation action the next goal lies 0.5 rad from the hand's orientation at the step's start, on the way to the
+    old goal (the angles add up)."""
+    from rmp_torch.transforms import HELD_ROTATION_KEY
+    from rmp_torch.vec import axis_angle_to_matrix
+
+    env = controlled_env(make_base(1), "rmp_vices", ticks=1, hold_rotation_goal=True)
+    td = env.reset()
+    reached = td["robot", "ee_rotation"].clone()
+    far = axis_angle_to_matrix(torch.tensor([[0.0, 1.2, 0.0]], dtype=torch.float64)) @ reached
+    td[HELD_ROTATION_KEY] = far
+    td["action"] = torch.zeros(1, 12, dtype=torch.float64)
+    goal = env.step(td)["next"][HELD_ROTATION_KEY]
+    torch.testing.assert_close(_rotation_angle(goal, reached), torch.tensor([0.5], dtype=torch.float64), rtol=0, atol=1e-9)
+    torch.testing.assert_close(_rotation_angle(goal, far), torch.tensor([0.7], dtype=torch.float64), rtol=0, atol=1e-9)
+    for bad in ({"hold_rotation_goal": "yes"}, {"max_rotation_lag": 0.0}, {"max_rotation_lag": 4.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            RMPVICESTransform(**bad)
+
+
+def test_held_rotation_goal_of_envs_not_reset_is_kept() -> None:
+    """A partial reset (``"_reset"`` mask) sets the reset env's held goal to its hand's orientation and keeps the other's."""
+    from rmp_torch.transforms import HELD_ROTATION_KEY
+
+    env = controlled_env(make_base(2), "vices", ticks=2, hold_rotation_goal=True)
+    td = env.reset()
+    td["action"] = torch.zeros(2, 12, dtype=torch.float64)
+    td["action"][:, 3] = 0.8  # a rotation about x: both goals leave the reset orientation
+    td = env.step(td)["next"]
+    before = td[HELD_ROTATION_KEY].clone()
+    td["_reset"] = torch.tensor([[True], [False]])
+    after = env.reset(td)
+    torch.testing.assert_close(after[HELD_ROTATION_KEY][1], before[1], rtol=0, atol=0)
+    torch.testing.assert_close(after[HELD_ROTATION_KEY][0], after["robot", "ee_rotation"][0], rtol=0, atol=0)
+    assert _rotation_angle(before[0], after[HELD_ROTATION_KEY][0]) > 0.1
