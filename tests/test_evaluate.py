@@ -466,6 +466,16 @@ def test_runs_trained_with_task_options_get_their_own_table_row():
     assert not evaluate_module.is_default_row(results[-1], trees)
     paper = _tree_fields(compose_config("train", ["task=block", "controller=vices", "env.episode_steps=1024"]))
     assert paper["variant"] == ""  # the trainer's default length, spelled out, is the default row
+    # a run trained with other controller options (another torque law, a held goal) is another row, never a default one
+    coupled = _tree_fields(compose_config("train", ["task=block", "controller=vices", "+controller.kwargs.uncouple_pos_ori=false"]))
+    assert coupled["variant"] == "controller: uncouple_pos_ori=False"
+    held = _tree_fields(compose_config("train", ["task=block", "controller=rmp_vices", "+controller.kwargs.hold_rotation_goal=true"]))
+    assert "controller: hold_rotation_goal=True" in held["variant"]
+    results += [_fake_result("block", "vices", frames, [], seed=3, **coupled)]
+    assert len({row["controller"] for row in table_rows(results)}) == 4
+    assert not evaluate_module.is_default_row(results[-1], trees)
+    compiled = _tree_fields(compose_config("train", ["task=block", "controller=rmp_vices", "+controller.kwargs.compile_tree=true"]))
+    assert "controller" not in compiled["variant"]  # the same tree, compiled
     # a learned metric kept to its shape is another row than the full learned metric
     for controller, group in (("rmp_vices_metric_action", "kwargs"), ("rmp_vices_metric_grad", "policy")):
         full = _tree_fields(compose_config("train", ["task=door", f"controller={controller}"]))

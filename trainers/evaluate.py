@@ -300,12 +300,18 @@ ROBOT_LABEL = "robot: "
 EPISODE_LABEL = "episode: "
 #: How a row label names a learned metric kept to its shape (``metric_shape_only``: unit determinant, collision scale 1).
 SHAPE_ONLY_LABEL = "metric shape only"
+#: How a row label names the controller options a run was trained with besides its tree (``controller.kwargs``, e.g.
+#: ``hold_rotation_goal``, VICES's ``uncouple_pos_ori``): another torque law or command is another row.
+CONTROLLER_OPTIONS_LABEL = "controller: "
+#: ``controller.kwargs`` a label does not name this way: the tree (its own part), the learned metric (the controller's
+#: name and :data:`SHAPE_ONLY_LABEL`) and the compiled tree (the same tree, compiled).
+_LABELLED_ELSEWHERE = frozenset({"tree_options", "learn_metric", "metric_shape_only", "compile_tree"})
 
 
 def _default_task(variant: str) -> bool:
-    """Whether a result's ``variant`` leaves the task as it is by default: the default arm, the default episode length
-    and no task options."""
-    return all(label not in variant for label in (TASK_OPTIONS_LABEL, ROBOT_LABEL, EPISODE_LABEL))
+    """Whether a result's ``variant`` leaves the task as it is by default: the default arm, the default episode length,
+    no task options and no controller options besides the tree."""
+    return all(label not in variant for label in (TASK_OPTIONS_LABEL, ROBOT_LABEL, EPISODE_LABEL, CONTROLLER_OPTIONS_LABEL))
 
 
 @functools.lru_cache(maxsize=4)
@@ -319,7 +325,8 @@ def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     """``tree_options`` (sorted JSON) and ``variant`` of :class:`EvalResult` for a run config: how its tree differs from
     the default, then the arm if it is not the default one (``robot``), then the task options it was trained with
     (``task.env_kwargs``: another reward or episode end is another row of Table I, never pooled with the task's
-    default; so is another arm), then the episode length if it is not the trainer's default (``episode``: the
+    default; so is another arm; the controller's options besides its tree lead those, ``controller``), then the
+    episode length if it is not the trainer's default (``episode``: the
     protocol evaluates a run on episodes of its own length, so runs of different lengths are different rows).  A
     learned metric kept to its shape (``metric_shape_only``) leads the label."""
     options = run_tree_options(cfg)
@@ -334,7 +341,13 @@ def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     episode_part = f"{EPISODE_LABEL}{steps} steps" if steps != default_episode_steps() else ""
     shape_only = any(OmegaConf.select(cfg, f"controller.{group}.metric_shape_only") is True for group in ("kwargs", "policy"))
     metric_part = SHAPE_ONLY_LABEL if shape_only else ""
-    parts = (metric_part, tree_variant(options), robot_label, task_part, episode_part)
+    given_controller = cfg.controller.get("kwargs", None)
+    controller_kwargs = OmegaConf.to_container(given_controller, resolve=True) if isinstance(given_controller, DictConfig) else {}
+    controller_label = ", ".join(
+        f"{key}={short_value(value)}" for key, value in sorted(controller_kwargs.items()) if key not in _LABELLED_ELSEWHERE
+    )
+    controller_part = f"{CONTROLLER_OPTIONS_LABEL}{controller_label}" if controller_label else ""
+    parts = (metric_part, tree_variant(options), controller_part, robot_label, task_part, episode_part)
     variant = ", ".join(part for part in parts if part)
     return {"tree_options": json.dumps(canonical, sort_keys=True), "variant": variant}
 
