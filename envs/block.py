@@ -232,11 +232,14 @@ def block_reward(
     return r_h2c * (1.0 - np.tanh(hand * d_h2c)) + r_c2g * (1.0 - np.tanh(goal * d_c2g))
 
 
-def joint_band_charge(distances: np.ndarray, band: float) -> np.ndarray:
+def joint_band_charge(distances, band: float):  # noqa: ANN001, ANN201 - a numpy array or a torch tensor
     """``[N]`` the joint-band term's depth ``Σ_j max(0, 1 − d_j / band)`` of ``distances [N, L]`` (rad, each limited
     joint's distance to its nearer limit, :func:`envs.safety.joint_limit_distances`); a joint past its limit
-    (``d_j < 0``) counts more than 1, so the charge keeps rising."""
-    return np.clip(1.0 - np.asarray(distances, dtype=np.float64) / band, 0.0, None).sum(axis=-1)
+    (``d_j < 0``) counts more than 1, so the charge keeps rising.  A torch tensor stays one (its dtype and device: the
+    MuJoCo Warp env's charge), anything else is taken as a float64 numpy array."""
+    if not hasattr(distances, "clip"):
+        distances = np.asarray(distances, dtype=np.float64)
+    return (1.0 - distances / band).clip(min=0.0).sum(-1)
 
 
 def block_success(d_c2g: np.ndarray) -> np.ndarray:

@@ -130,8 +130,8 @@ class WarpBlockEnv(WarpJacoEnv):
         reward = reward / self.ticks_per_agent_step
         if c.c2g_progress:
             reward = reward + c.c2g_progress * (self._last_c2g - d_c2g)
-        if c.joint_band_penalty:  # the C env's joint-band charge (envs.block.joint_band_charge), on the device
-            depth = torch.clamp(1.0 - self._joint_distances() / c.joint_band, min=0.0).sum(dim=-1)
+        if c.joint_band_penalty:  # the C env's joint-band charge, on the device
+            depth = block.joint_band_charge(self._joint_distances(), c.joint_band)
             reward = reward - c.joint_band_penalty * depth / self.ticks_per_agent_step
         self._last_c2g.copy_(d_c2g)
         success = d_c2g < block.GOAL_TOLERANCE
