@@ -45,6 +45,7 @@ from rmp_torch.controllers import (
     ee_kinematics,
     goal_command,
     inverse_dynamics_torque,
+    uncoupled_hand_correction,
     vices_terms_from_state,
 )
 from rmp_torch.kinematics import SerialKinematics
@@ -199,6 +200,9 @@ class RMPVICESController(VICESCommandController):
         metric_shape_only: with ``learn_metric``, attractor metrics of unit determinant and the collision dampers'
             own weight (:func:`rmp_torch.metric.scale_metric_action` ``shape_only``).
         compile_tree: evaluate the tree through ``torch.compile`` (:meth:`RMPTree.compile_core`).
+        uncouple_pos_ori: execute the hand's share of the tree's ``q̈`` with VICES's uncoupled operational-space law
+            (:func:`rmp_torch.controllers.uncoupled_hand_correction`, ``cutoff`` its eigenvalue cut-off) instead of
+            ``τ = M q̈ + b`` alone, so that a push the hand cannot complete puts no moment on it.  Off: the paper's law.
         scales: :class:`VICESCommandController`'s.
     """
 
@@ -212,9 +216,15 @@ class RMPVICESController(VICESCommandController):
         metric_scales: tuple[float, float, float] = (DIAGONAL_SCALE, OFF_DIAGONAL_SCALE, COLLISION_SCALE),
         metric_shape_only: bool = False,
         compile_tree: bool = False,
+        uncouple_pos_ori: bool = False,
+        cutoff: float = SINGULAR_CUTOFF,
         **scales: float | tuple[float, float],
     ) -> None:
         super().__init__(robot, **scales)
+        if not isinstance(uncouple_pos_ori, bool):
+            raise ValueError(f"uncouple_pos_ori must be true or false, got {uncouple_pos_ori!r}")
+        self.uncouple_pos_ori, self.cutoff = uncouple_pos_ori, float(cutoff)
+        self._kin = SerialKinematics(robot) if uncouple_pos_ori else None
         if not isinstance(metric_shape_only, bool):
             raise ValueError(f"metric_shape_only must be true or false, got {metric_shape_only!r}")
         if metric_shape_only and not learn_metric:
@@ -250,7 +260,12 @@ class RMPVICESController(VICESCommandController):
 
     def torques(self, state: Mapping[str, Tensor], command: Mapping[str, Tensor]) -> Tensor:
         qdd = self.tree(state["q"], state["qd"], tree_context(state, command)).qdd
-        return inverse_dynamics_torque(state["mass_matrix"], qdd, state["bias"])
+        torque = inverse_dynamics_torque(state["mass_matrix"], qdd, state["bias"])
+        if self.uncouple_pos_ori:
+            q = state["q"]
+            ee = ee_kinematics(self.robot, q, state["qd"], state["base_position"], state["base_rotation"], self._kin)
+            torque = torque + uncoupled_hand_correction(state["mass_matrix"], qdd, ee["jac_pos"], ee["jac_rot"], self.cutoff).to(torque)
+        return torque
 
 
 class InverseDynamicsController(Controller):

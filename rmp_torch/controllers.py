@@ -8,7 +8,8 @@
 * :func:`vices_from_state` — the same from an env's ``("robot", …)`` state, kinematics computed
   with :mod:`rmp_torch.kinematics`;
 * :func:`rmp_vices_torques` — an RMP tree's ``q̈`` turned into torques ``τ = M q̈ + b``
-  (:func:`inverse_dynamics_torque`).
+  (:func:`inverse_dynamics_torque`); :func:`uncoupled_hand_correction` the term that executes the hand's share of
+  that ``q̈`` with the uncoupled law instead (``RMPVICESController(uncouple_pos_ori=True)``).
 
 What VICES does in task space (the identity ``tests/test_controllers.py`` checks).  With
 ``A = J M⁻¹ Jᵀ`` (6×6, ``J = [J_p; J_ω]``), the wrench ``w = [F; Mr]`` and ``Λ_d = blockdiag(Λ_pos,
@@ -461,6 +462,38 @@ def rmp_vices_torques(
     check_tensor("bias", bias, (n,), q.shape[:-1])
     clipped, fraction = clip_torques(inverse_dynamics_torque(mass_matrix, qdd, bias), torque_limits)
     return clipped, fraction, qdd
+
+
+def uncoupled_hand_correction(
+    mass_matrix: Tensor, qdd: Tensor, jac_pos: Tensor, jac_rot: Tensor, cutoff: float = SINGULAR_CUTOFF
+) -> Tensor:
+    """``Jᵀ (Λ_d − Λ) J q̈`` ``[*B, n]`` (N·m): added to ``τ = M q̈ + b``, it executes the hand's share of ``q̈`` with
+    robosuite's uncoupled operational-space law instead of the coupled one.
+
+    ``M q̈ = Jᵀ Λ J q̈ + Nᵀ M q̈`` (``Λ = (J M⁻¹ Jᵀ)⁺``, ``N = I − M⁻¹ Jᵀ Λ J``); replacing ``Λ`` in the first term by
+    ``Λ_d = blockdiag(Λ_pos, Λ_ori)`` (:func:`vices_terms`) makes the hand's translational acceleration a pure force at
+    the end effector, which puts no moment on a hand whose motion a contact at that point stops (the coupled term's
+    moment pivots such a hand).  The null-space share ``Nᵀ M q̈`` is unchanged; in free space the hand's acceleration
+    then differs from ``J q̈`` by the coupling blocks of ``J M⁻¹ Jᵀ`` (as VICES's does from its command).
+
+    Args:
+        mass_matrix: ``[*B, n, n]``. qdd: ``[*B, n]`` rad/s² (e.g. the RMP tree's).
+        jac_pos, jac_rot: ``[*B, 3, n]`` the end effector's position / angular Jacobians (world frame).
+        cutoff: eigenvalue cut-off of the pseudo-inverses (:func:`psd_pinv`).
+    """
+    n = qdd.shape[-1]
+    check_tensor("qdd", qdd, (n,))
+    batch = tuple(qdd.shape[:-1])
+    for name, value, trailing in (("mass_matrix", mass_matrix, (n, n)), ("jac_pos", jac_pos, (3, n)), ("jac_rot", jac_rot, (3, n))):
+        check_tensor(name, value, trailing, batch)
+    jac = torch.cat([jac_pos, jac_rot], dim=-2)  # [*B, 6, n]
+    a_full = jac @ _mass_solve(mass_matrix, jac.transpose(-1, -2))  # J M⁻¹ Jᵀ
+    lambda_full = psd_pinv(a_full, cutoff)
+    lambda_split = torch.zeros_like(lambda_full)
+    lambda_split[..., :3, :3] = psd_pinv(a_full[..., :3, :3], cutoff)
+    lambda_split[..., 3:, 3:] = psd_pinv(a_full[..., 3:, 3:], cutoff)
+    hand_accel = (jac @ qdd.to(jac.dtype)[..., None])[..., 0]
+    return (jac.transpose(-1, -2) @ ((lambda_split - lambda_full) @ hand_accel[..., None]))[..., 0]
 
 
 def inverse_dynamics_torque(mass_matrix: Tensor, qdd: Tensor, bias: Tensor) -> Tensor:

@@ -22,6 +22,7 @@ from rmp_torch.controllers import (
     psd_pinv,
     rmp_vices_torques,
     scale_vices_action,
+    uncoupled_hand_correction,
     vices_from_state,
     vices_terms,
     vices_torques,
@@ -263,6 +264,34 @@ def test_vices_and_rmp_task_space_identities() -> None:
     assert coupling_seen > 1e-2
     assert float(jdqd[ok].abs().max()) > 1e-2
     assert float(a[ok].abs().max()) > 1.0
+
+
+def test_uncoupled_hand_correction_is_vices_uncoupling() -> None:
+    """For any ``q̈`` with ``J q̈ = [F; Mr]``, ``Jᵀ (Λ_d − Λ) J q̈`` is VICES's uncoupled task torque minus its coupled one
+    (the oracle: :func:`vices_terms` with both laws); a null-space share of ``q̈`` (``J z = 0``) changes nothing, and
+    where ``J M⁻¹ Jᵀ`` has no coupling blocks the correction vanishes."""
+    b = 6
+    q, qd, ctx, ee = batch_state(b, seed=15)
+    args = vices_args(q, qd, ctx, ee, torch.zeros(N, dtype=DT))
+    uncoupled, coupled = vices_terms(**args), vices_terms(**args, uncouple_pos_ori=False)
+    jac = torch.cat([ee["jac_pos"], ee["jac_rot"]], dim=-2)
+    qdd = (torch.linalg.pinv(jac) @ uncoupled.wrench[..., None])[..., 0]
+    null_basis = torch.linalg.svd(jac).Vh[..., 6:, :].transpose(-1, -2)  # [b, 7, 1], J z = 0
+    qdd = qdd + 5.0 * null_basis[..., 0]
+    correction = uncoupled_hand_correction(ee["mass_matrix"], qdd, ee["jac_pos"], ee["jac_rot"])
+    expected = uncoupled.task - coupled.task
+    torch.testing.assert_close(correction, expected, rtol=1e-8, atol=1e-8)
+    assert float(expected.abs().max()) > 1.0  # the coupling is not negligible at these states
+
+    # no coupling: M = I and the position rows orthogonal to the rotation rows (J Jᵀ block-diagonal)
+    basis = torch.linalg.qr(torch.randn(N, N, dtype=DT, generator=torch.Generator().manual_seed(16))).Q
+    jp, jr = 2.0 * basis[:3], 0.5 * basis[3:6]
+    zero = uncoupled_hand_correction(torch.eye(N, dtype=DT), torch.randn(N, dtype=DT), jp, jr)
+    torch.testing.assert_close(zero, torch.zeros(N, dtype=DT), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="'jac_rot'"):
+        uncoupled_hand_correction(ee["mass_matrix"], qdd, ee["jac_pos"], ee["jac_rot"][:, :2])
+    with pytest.raises(ValueError, match="'qdd'"):
+        uncoupled_hand_correction(ee["mass_matrix"], torch.full_like(qdd, math.nan), ee["jac_pos"], ee["jac_rot"])
 
 
 def test_vices_from_state_matches_explicit_call() -> None:

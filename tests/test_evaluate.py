@@ -471,6 +471,8 @@ def test_runs_trained_with_task_options_get_their_own_table_row():
     assert coupled["variant"] == "controller: uncouple_pos_ori=False"
     held = _tree_fields(compose_config("train", ["task=block", "controller=rmp_vices", "+controller.kwargs.hold_rotation_goal=true"]))
     assert "controller: hold_rotation_goal=True" in held["variant"]
+    uncoupled = _tree_fields(compose_config("train", ["task=block", "controller=rmp_vices", "+controller.kwargs.uncouple_pos_ori=true"]))
+    assert "controller: uncouple_pos_ori=True" in uncoupled["variant"]
     results += [_fake_result("block", "vices", frames, [], seed=3, **coupled)]
     assert len({row["controller"] for row in table_rows(results)}) == 4
     assert not evaluate_module.is_default_row(results[-1], trees)

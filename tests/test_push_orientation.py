@@ -16,7 +16,8 @@ step.  Three laws, each from the same start and actions:
   (RESULTS.md §8, "Why RMP-VICES's push stops at the wrist").  Told to return to the start orientation every agent
   step, the tree holds the hand, and so it does with ``hold_rotation_goal=True`` (the transforms' option: the action's
   rotation applies to the last goal).  The strict ``xfail`` turns red when a tree change makes the default tree hold
-  the hand under the plain actions with the re-anchored goal.
+  the hand under the plain actions with the re-anchored goal.  With ``uncouple_pos_ori=True`` (the hand's share of the
+  tree's ``q̈`` executed with the uncoupled law) the default tree holds it under the plain actions too.
 
 Oracles: the hand's orientation (MuJoCo's end-effector quaternion) against its start, the coupled VICES law against the
 tree, and the free-space case, where every law holds the hand.
@@ -105,6 +106,16 @@ def test_a_held_rotation_goal_holds_the_pressed_hand(controller: str) -> None:
     kwargs = {"tree_options": {"collision": {"cutoff": 0.05}}} if controller == "rmp_vices" else {"uncouple_pos_ori": False}
     tilt, wrist = pressed_tilt(controller, hold_rotation_goal=True, **kwargs)
     assert (tilt < 0.1).all() and (wrist > 1.2).all(), (tilt, wrist)
+
+
+def test_the_uncoupled_tree_holds_the_pressed_hand() -> None:
+    """``uncouple_pos_ori=True``: the default tree's hand share executed with VICES's uncoupled law holds the pressed hand
+    under the plain actions (0.04 rad, the wrist ≈ 1.66 rad from its limit, against 0.36 rad and 1.1 rad with
+    ``τ = M q̈ + b``); free, the hand stays within the uncoupled VICES law's 0.12 rad."""
+    tilt, wrist = pressed_tilt("rmp_vices", tree_options={"collision": {"cutoff": 0.05}}, uncouple_pos_ori=True)
+    assert (tilt < 0.1).all() and (wrist > 1.2).all(), (tilt, wrist)
+    free, _ = pressed_tilt("rmp_vices", free=True, tree_options={"collision": {"cutoff": 0.05}}, uncouple_pos_ori=True)
+    assert (free < 0.12).all(), free
 
 
 @pytest.mark.xfail(strict=True, reason="the RMP tree's τ = M q̈ pivots a pressed hand (the coupled operational-space law)")

@@ -462,7 +462,7 @@ def test_held_rotation_goal_is_brought_within_the_lag() -> None:
     goal = env.step(td)["next"][HELD_ROTATION_KEY]
     torch.testing.assert_close(_rotation_angle(goal, reached), torch.tensor([0.5], dtype=torch.float64), rtol=0, atol=1e-9)
     torch.testing.assert_close(_rotation_angle(goal, far), torch.tensor([0.7], dtype=torch.float64), rtol=0, atol=1e-9)
-    for bad in ({"hold_rotation_goal": "yes"}, {"max_rotation_lag": 0.0}, {"max_rotation_lag": 4.0}):
+    for bad in ({"hold_rotation_goal": "yes"}, {"max_rotation_lag": 0.0}, {"max_rotation_lag": 4.0}, {"uncouple_pos_ori": "yes"}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             RMPVICESTransform(**bad)
 
