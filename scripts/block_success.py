@@ -12,7 +12,10 @@ its start. Prints per checkpoint:
   run's task terminates on it);
 * ``push_alignment_median``: over the moved blocks, the median cosine between the block's displacement and the
   start → goal direction (1: straight at the goal, 0: sideways);
-* ``final_c2g_m`` quartiles and ``start_c2g_m`` median.
+* ``final_c2g_m`` quartiles and ``start_c2g_m`` median;
+* ``push_tilt_median_rad`` / ``push_wrist_margin_median_rad``: over the agent steps with the hand within
+  :data:`PUSHING` of the block, the median angle between the hand's orientation and its orientation at the episode's
+  start, and the median distance of the last joint (the wrist) to its nearer limit (a pivoted hand heads for it).
 
     python scripts/block_success.py results/b367_block_opts/block/rmp_vices/seed0 --episodes 100
 
@@ -25,27 +28,34 @@ import numpy as np
 from protocol_rollout import protocol_rollout, report_checkpoints
 
 from envs.block import GOAL_TOLERANCE
+from envs.safety import joint_limit_distances
 from envs.scene_spec import PAPER_SCENE, SceneSpec
 
 #: A block that moved less than this from its start was not pushed, m.
 MOVED = 0.02
+#: The hand counts as pushing within this distance of the block's centre, m.
+PUSHING = 0.07
 
 
 def block_trace(path: str, episodes: int, seed: int = 12345, scene: SceneSpec = PAPER_SCENE) -> dict[str, np.ndarray]:
-    """``c2g [E, T]``, ``h2c [E, T]``, ``moved [E, T]`` (m) per agent step, ``alive [E, T]``, ``start_c2g [E]`` and
-    the block's displacement ``shift [E, 3]`` and the start → goal vector ``to_goal [E, 3]`` at each episode's end."""
+    """``c2g [E, T]``, ``h2c [E, T]``, ``moved [E, T]`` (m), ``tilt [E, T]`` (rad, the hand against its start) and
+    ``wrist [E, T]`` (rad, the last joint's distance to its limit) per agent step, ``alive [E, T]``, ``start_c2g [E]``
+    and the block's displacement ``shift [E, 3]`` and the start → goal vector ``to_goal [E, 3]`` at each episode's
+    end."""
     for t, base, running in protocol_rollout(path, episodes, seed, scene):
         if t < 0:
             steps = base.max_ticks // base.ticks_per_agent_step
-            c2g, h2c, moved, alive = (np.zeros((episodes, steps)) for _ in range(4))
-            start = base.block_start.copy()
+            c2g, h2c, moved, alive, tilt, wrist = (np.zeros((episodes, steps)) for _ in range(6))
+            start, start_quat = base.block_start.copy(), base.arm.ee_quat.copy()
             to_goal = base.goal_position - start
             shift_end = np.zeros_like(start)
             continue
         d_h2c, d_c2g = base.distances()
         offset = base.block_position - start
+        turned = 2.0 * np.arccos(np.clip(np.abs(np.einsum("ni,ni->n", base.arm.ee_quat, start_quat)), 0.0, 1.0))
+        margin = joint_limit_distances(base.arm.q, base.robot)[:, -1]
         # an env whose episode ended is reset by the next step: keep its last values
-        for trace, now in ((c2g, d_c2g), (h2c, d_h2c), (moved, np.linalg.norm(offset, axis=1))):
+        for trace, now in ((c2g, d_c2g), (h2c, d_h2c), (moved, np.linalg.norm(offset, axis=1)), (tilt, turned), (wrist, margin)):
             trace[:, t] = np.where(running, now, trace[:, t - 1] if t else now)
         alive[:, t] = running
         shift_end[running] = offset[running]
@@ -53,6 +63,8 @@ def block_trace(path: str, episodes: int, seed: int = 12345, scene: SceneSpec = 
         "c2g": c2g,
         "h2c": h2c,
         "moved": moved,
+        "tilt": tilt,
+        "wrist": wrist,
         "alive": alive.astype(bool),
         "start_c2g": np.linalg.norm(to_goal, axis=1),
         "shift": shift_end,
@@ -69,6 +81,7 @@ def summarise(trace: dict[str, np.ndarray], tolerance: float = GOAL_TOLERANCE) -
     ever = np.where(alive, c2g, np.inf).min(1) < tolerance
     shift, to_goal = trace["shift"][:, :2], trace["to_goal"][:, :2]  # on the table: x, y
     pushed = np.linalg.norm(shift, axis=1) > MOVED
+    pushing = alive & (trace["h2c"] < PUSHING)
     cosine = np.einsum("ni,ni->n", shift, to_goal) / np.maximum(np.linalg.norm(shift, axis=1) * np.linalg.norm(to_goal, axis=1), 1e-12)
     return {
         "success_share": float((final < tolerance).mean()),
@@ -78,6 +91,8 @@ def summarise(trace: dict[str, np.ndarray], tolerance: float = GOAL_TOLERANCE) -
         "push_alignment_median": float(np.median(cosine[pushed])) if pushed.any() else float("nan"),
         "final_c2g_m": np.quantile(final, [0.25, 0.5, 0.75]).round(4).tolist(),
         "start_c2g_m": float(np.median(trace["start_c2g"])),
+        "push_tilt_median_rad": float(np.median(trace["tilt"][pushing])) if pushing.any() else float("nan"),
+        "push_wrist_margin_median_rad": float(np.median(trace["wrist"][pushing])) if pushing.any() else float("nan"),
     }
 
 
