@@ -7,7 +7,9 @@ the repeats kept (noisy 2-core machine):
 * ``raw`` — ``TransformedEnv(env, AgentRateTransform(ticks))`` with a zero joint torque held;
 * ``vices`` / ``rmp_vices`` — ``controlled_env(env, kind)`` with a zero VICES action (hold the pose);
 * ``rmp_vices_compiled`` — as ``rmp_vices`` with ``compile_tree=True`` (the trainer's default: the tree's
-  phases through ``torch.compile``; compiled once per N before timing, the compile time is reported).
+  phases through ``torch.compile``; compiled once per N before timing, the compile time is reported);
+* ``rmp_vices_uncoupled`` — as ``rmp_vices`` (eager) with ``uncouple_pos_ori=True`` (the hand's share of ``q̈``
+  executed with the uncoupled law: one more end-effector kinematics pass and three eigen-decompositions per tick).
 
 Each repeat starts from a reset and runs ``--steps`` agent steps (the unpowered arm reaches the floor
 after ~0.16 s, so ``raw`` stays about contact-free for 3 agent steps; episodes never end: termination
@@ -17,8 +19,9 @@ is off).  The controllers compute in the env's float32.
 
 Last line: JSON with ``agent_steps_per_s_{kind}_n{N}``, ``rmp_over_vices_n{N}`` and ``rmp_over_raw_n{N}``
 (the compiled tree, as trained), ``rmp_over_vices_n{N}_eager`` / ``rmp_over_raw_n{N}_eager`` (eager tree),
-``vices_over_raw_n{N}`` (wall-time ratios per agent step, best of the repeats), the same ratios of process CPU
-time with the suffix ``_cpu`` (robust when other jobs share the cores), and ``compile_s_n{N}``.
+``vices_over_raw_n{N}``, ``uncoupled_over_rmp_n{N}_eager`` (wall-time ratios per agent step, best of the repeats),
+the same ratios of process CPU time with the suffix ``_cpu`` (robust when other jobs share the cores), and
+``compile_s_n{N}``.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from torchrl.envs import TransformedEnv  # noqa: E402
 from envs import TrajFollowEnv  # noqa: E402
 from rmp_torch.transforms import AgentRateTransform, controlled_env  # noqa: E402
 
-KINDS = ("raw", "vices", "rmp_vices", "rmp_vices_compiled")
+KINDS = ("raw", "vices", "rmp_vices", "rmp_vices_compiled", "rmp_vices_uncoupled")
 
 
 def make(kind: str, n: int, period_ms: int) -> TransformedEnv:
@@ -57,6 +60,8 @@ def make(kind: str, n: int, period_ms: int) -> TransformedEnv:
         return TransformedEnv(base, AgentRateTransform(ticks))
     if kind == "rmp_vices_compiled":
         return controlled_env(base, "rmp_vices", ticks=ticks, compile_tree=True)
+    if kind == "rmp_vices_uncoupled":
+        return controlled_env(base, "rmp_vices", ticks=ticks, uncouple_pos_ori=True)
     return controlled_env(base, kind, ticks=ticks)
 
 
@@ -117,6 +122,7 @@ def main() -> None:
         out[f"rmp_over_vices_n{n}_eager"] = round(best["rmp_vices"] / best["vices"], 3)
         out[f"rmp_over_raw_n{n}_eager"] = round(best["rmp_vices"] / best["raw"], 3)
         out[f"vices_over_raw_n{n}"] = round(best["vices"] / best["raw"], 3)
+        out[f"uncoupled_over_rmp_n{n}_eager"] = round(best["rmp_vices_uncoupled"] / best["rmp_vices"], 3)
         out[f"rmp_over_raw_n{n}_cpu"] = round(best_cpu["rmp_vices_compiled"] / best_cpu["raw"], 3)
         out[f"rmp_over_vices_n{n}_cpu"] = round(best_cpu["rmp_vices_compiled"] / best_cpu["vices"], 3)
         out[f"rmp_over_raw_n{n}_eager_cpu"] = round(best_cpu["rmp_vices"] / best_cpu["raw"], 3)

@@ -197,6 +197,14 @@ def _mass_solve(mass_matrix: Tensor, rhs: Tensor) -> Tensor:
     return torch.cholesky_solve(rhs, chol)
 
 
+def _task_inertias(mass_matrix: Tensor, jac: Tensor, cutoff: float) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``(M⁻¹ Jᵀ [*B, n, 6], Λ = A⁺ [*B, 6, 6], Λ_pos = A_pp⁺, Λ_ori = A_ωω⁺ [*B, 3, 3])`` with ``A = J M⁻¹ Jᵀ`` for
+    ``jac = [J_p; J_ω] [*B, 6, n]`` (pseudo-inverses by :func:`psd_pinv` with ``cutoff``)."""
+    minv_jt = _mass_solve(mass_matrix, jac.transpose(-1, -2))
+    a_full = jac @ minv_jt
+    return minv_jt, psd_pinv(a_full, cutoff), psd_pinv(a_full[..., :3, :3], cutoff), psd_pinv(a_full[..., 3:, 3:], cutoff)
+
+
 def vices_terms(
     q: Tensor,
     qd: Tensor,
@@ -243,11 +251,7 @@ def vices_terms(
     force = kp * (goal_position - ee_position) - critical_damping(kp, damping_ratio) * ee_velocity
     moment = kr * orientation_error(ee_rotation, goal_rotation) - critical_damping(kr, damping_ratio) * ee_angular_velocity
     jac = torch.cat([jac_pos, jac_rot], dim=-2)  # [*B, 6, n]
-    minv_jt = _mass_solve(mass_matrix, jac.transpose(-1, -2))  # M⁻¹ Jᵀ [*B, n, 6]
-    a_full = jac @ minv_jt  # J M⁻¹ Jᵀ
-    lambda_full = psd_pinv(a_full, cutoff)
-    lambda_pos = psd_pinv(a_full[..., :3, :3], cutoff)
-    lambda_ori = psd_pinv(a_full[..., 3:, 3:], cutoff)
+    minv_jt, lambda_full, lambda_pos, lambda_ori = _task_inertias(mass_matrix, jac, cutoff)
     wrench = torch.cat([force, moment], dim=-1)
     if uncouple_pos_ori:
         decoupled = torch.cat([(lambda_pos @ force[..., None])[..., 0], (lambda_ori @ moment[..., None])[..., 0]], dim=-1)
@@ -487,11 +491,10 @@ def uncoupled_hand_correction(
     for name, value, trailing in (("mass_matrix", mass_matrix, (n, n)), ("jac_pos", jac_pos, (3, n)), ("jac_rot", jac_rot, (3, n))):
         check_tensor(name, value, trailing, batch)
     jac = torch.cat([jac_pos, jac_rot], dim=-2)  # [*B, 6, n]
-    a_full = jac @ _mass_solve(mass_matrix, jac.transpose(-1, -2))  # J M⁻¹ Jᵀ
-    lambda_full = psd_pinv(a_full, cutoff)
+    _, lambda_full, lambda_pos, lambda_ori = _task_inertias(mass_matrix, jac, cutoff)
     lambda_split = torch.zeros_like(lambda_full)
-    lambda_split[..., :3, :3] = psd_pinv(a_full[..., :3, :3], cutoff)
-    lambda_split[..., 3:, 3:] = psd_pinv(a_full[..., 3:, 3:], cutoff)
+    lambda_split[..., :3, :3] = lambda_pos
+    lambda_split[..., 3:, 3:] = lambda_ori
     hand_accel = (jac @ qdd.to(jac.dtype)[..., None])[..., 0]
     return (jac.transpose(-1, -2) @ ((lambda_split - lambda_full) @ hand_accel[..., None]))[..., 0]
 
