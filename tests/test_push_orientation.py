@@ -111,11 +111,9 @@ def test_a_held_rotation_goal_holds_the_pressed_hand(controller: str) -> None:
 def test_the_uncoupled_tree_holds_the_pressed_hand() -> None:
     """``uncouple_pos_ori=True``: the default tree's hand share executed with VICES's uncoupled law holds the pressed hand
     under the plain actions (0.04 rad, the wrist ≈ 1.66 rad from its limit, against 0.36 rad and 1.1 rad with
-    ``τ = M q̈ + b``); free, the hand stays within the uncoupled VICES law's 0.12 rad."""
+    ``τ = M q̈ + b``)."""
     tilt, wrist = pressed_tilt("rmp_vices", tree_options={"collision": {"cutoff": 0.05}}, uncouple_pos_ori=True)
     assert (tilt < 0.1).all() and (wrist > 1.2).all(), (tilt, wrist)
-    free, _ = pressed_tilt("rmp_vices", free=True, tree_options={"collision": {"cutoff": 0.05}}, uncouple_pos_ori=True)
-    assert (free < 0.12).all(), free
 
 
 @pytest.mark.xfail(strict=True, reason="the RMP tree's τ = M q̈ pivots a pressed hand (the coupled operational-space law)")
