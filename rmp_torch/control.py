@@ -262,8 +262,7 @@ class RMPVICESController(VICESCommandController):
         qdd = self.tree(state["q"], state["qd"], tree_context(state, command)).qdd
         torque = inverse_dynamics_torque(state["mass_matrix"], qdd, state["bias"])
         if self.uncouple_pos_ori:
-            q = state["q"]
-            ee = ee_kinematics(self.robot, q, state["qd"], state["base_position"], state["base_rotation"], self._kin)
+            ee = ee_kinematics(self.robot, state["q"], state["qd"], state["base_position"], state["base_rotation"], self._kin)
             torque = torque + uncoupled_hand_correction(state["mass_matrix"], qdd, ee["jac_pos"], ee["jac_rot"], self.cutoff).to(torque)
         return torque
 

@@ -205,6 +205,11 @@ def _task_inertias(mass_matrix: Tensor, jac: Tensor, cutoff: float) -> tuple[Ten
     return minv_jt, psd_pinv(a_full, cutoff), psd_pinv(a_full[..., :3, :3], cutoff), psd_pinv(a_full[..., 3:, 3:], cutoff)
 
 
+def _split_inertia_times(lambda_pos: Tensor, lambda_ori: Tensor, vector: Tensor) -> Tensor:
+    """``blockdiag(Λ_pos, Λ_ori) v`` ``[*B, 6]`` for ``v [*B, 6]`` (position rows first), without forming the 6×6."""
+    return torch.cat([(lambda_pos @ vector[..., :3, None])[..., 0], (lambda_ori @ vector[..., 3:, None])[..., 0]], dim=-1)
+
+
 def vices_terms(
     q: Tensor,
     qd: Tensor,
@@ -254,7 +259,7 @@ def vices_terms(
     minv_jt, lambda_full, lambda_pos, lambda_ori = _task_inertias(mass_matrix, jac, cutoff)
     wrench = torch.cat([force, moment], dim=-1)
     if uncouple_pos_ori:
-        decoupled = torch.cat([(lambda_pos @ force[..., None])[..., 0], (lambda_ori @ moment[..., None])[..., 0]], dim=-1)
+        decoupled = _split_inertia_times(lambda_pos, lambda_ori, wrench)
     else:
         decoupled = (lambda_full @ wrench[..., None])[..., 0]
     task = (jac.transpose(-1, -2) @ decoupled[..., None])[..., 0]
@@ -492,11 +497,9 @@ def uncoupled_hand_correction(
         check_tensor(name, value, trailing, batch)
     jac = torch.cat([jac_pos, jac_rot], dim=-2)  # [*B, 6, n]
     _, lambda_full, lambda_pos, lambda_ori = _task_inertias(mass_matrix, jac, cutoff)
-    lambda_split = torch.zeros_like(lambda_full)
-    lambda_split[..., :3, :3] = lambda_pos
-    lambda_split[..., 3:, 3:] = lambda_ori
     hand_accel = (jac @ qdd.to(jac.dtype)[..., None])[..., 0]
-    return (jac.transpose(-1, -2) @ ((lambda_split - lambda_full) @ hand_accel[..., None]))[..., 0]
+    wrench_change = _split_inertia_times(lambda_pos, lambda_ori, hand_accel) - (lambda_full @ hand_accel[..., None])[..., 0]
+    return (jac.transpose(-1, -2) @ wrench_change[..., None])[..., 0]
 
 
 def inverse_dynamics_torque(mass_matrix: Tensor, qdd: Tensor, bias: Tensor) -> Tensor:
