@@ -8,7 +8,9 @@ the other in the same run:
   loss.compile_update=false``): the trainer as it ran on one core;
 * ``workers1`` / ``workers2`` — 1 / 2 collector processes (TorchRL ``MultiSyncCollector``) and the compiled update;
 * ``ray2`` — 2 workers on a local Ray instance (TorchRL ``RayCollector``), the compiled update (skipped with a
-  note if Ray is not installed).
+  note if Ray is not installed);
+* ``entropy_plain`` / ``entropy_compiled`` (only when named in ``--configs``) — 2 workers with PPO's entropy bonus
+  (``loss.entropy_coef=0.01``, a Monte-Carlo estimate for the TanhNormal) and the plain / compiled update.
 
 Each batch's time is split into collection (the collector's iteration: env + controller + policy, and for the
 workers the hand-over of the batch) and optimisation (10 epochs of GAE + mini-batch updates).  The first batch of
@@ -20,7 +22,8 @@ a run also pays for building the envs, compiling the RMP tree in every process a
 Last line: JSON with ``frames_per_s`` (the best configuration), ``frames_per_s_baseline``, ``speedup_vs_baseline``,
 ``frames_per_s_workers1``, ``frames_per_s_workers2``, ``frames_per_s_ray2``, ``ray2_over_workers2``,
 ``update_s_per_batch`` (the compiled update, workers2's run) and ``update_s_per_batch_baseline``, and per
-configuration its collection rate and first-batch time.  ``--quick``: 3 batches of 1024 frames at N = 64.
+configuration its collection rate and first-batch time; with both entropy configurations, ``entropy_update_speedup``
+(the plain update's time per batch over the compiled one's).  ``--quick``: 3 batches of 1024 frames at N = 64.
 """
 
 from __future__ import annotations
@@ -44,7 +47,11 @@ CONFIGS: dict[str, list[str]] = {
     "workers1": ["collector.workers=1", "loss.compile_update=true"],
     "workers2": ["collector.workers=2", "loss.compile_update=true"],
     "ray2": ["collector.workers=2", "collector.backend=ray", "loss.compile_update=true"],
+    "entropy_plain": ["collector.workers=2", "loss.compile_update=false", "loss.entropy_coef=0.01"],
+    "entropy_compiled": ["collector.workers=2", "loss.compile_update=true", "loss.entropy_coef=0.01"],
 }
+#: What runs without ``--configs``: the trainer's defaults against the one-core baseline.
+DEFAULT_CONFIGS = ("baseline", "workers1", "workers2", "ray2")
 
 
 def measure(name: str, num_envs: int, batches: int, frames_per_batch: int, controller: str) -> dict[str, float]:
@@ -84,7 +91,7 @@ def main() -> None:
     parser.add_argument("--batches", type=int, default=None, help="batches per configuration (default 3; >= 2)")
     parser.add_argument("--frames-per-batch", type=int, default=None, help="default 4096 (the paper's)")
     parser.add_argument("--controller", default="rmp_vices", choices=["rmp_vices", "vices"])
-    parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--configs", nargs="+", default=list(DEFAULT_CONFIGS), choices=list(CONFIGS))
     args = parser.parse_args()
     batches = args.batches or 3
     if batches < 2:
@@ -109,7 +116,7 @@ def main() -> None:
         row = measure(name, args.num_envs, batches, frames_per_batch, args.controller)
         results.update(row)
         print(
-            f"{name:9s}: {row[f'frames_per_s_{name}']:7.1f} frames/s   collection {row[f'collection_frames_per_s_{name}']:7.1f} frames/s"
+            f"{name:16s}: {row[f'frames_per_s_{name}']:7.1f} frames/s   collection {row[f'collection_frames_per_s_{name}']:7.1f} frames/s"
             f"   update {row[f'update_s_per_batch_{name}']:6.3f} s/batch   first batch {row[f'first_batch_s_{name}']:5.1f} s",
             flush=True,
         )
@@ -123,6 +130,8 @@ def main() -> None:
     compiled = next((n for n in ("workers2", "workers1", "ray2") if n in rates), None)
     if compiled is not None:
         results["update_s_per_batch"] = results[f"update_s_per_batch_{compiled}"]
+    if "entropy_plain" in rates and "entropy_compiled" in rates:
+        results["entropy_update_speedup"] = results["update_s_per_batch_entropy_plain"] / results["update_s_per_batch_entropy_compiled"]
     if "ray2" in rates and "workers2" in rates:
         results["ray2_over_workers2"] = rates["ray2"] / rates["workers2"]
     print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in results.items()}))

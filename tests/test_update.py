@@ -45,10 +45,11 @@ def _updated(batch, compiled: bool, extra: tuple[str, ...] = ()) -> tuple[PPOTra
     return trainer, losses
 
 
-@pytest.mark.parametrize("extra", [(), ("optim.max_grad_norm=0.5", "loss.anneal_clip_epsilon=true")])
+@pytest.mark.parametrize("extra", [(), ("optim.max_grad_norm=0.5", "loss.anneal_clip_epsilon=true"), ("loss.entropy_coef=0.01",)])
 def test_compiled_update_gives_the_plain_updates_parameters(batch, extra, one_thread):
     plain, plain_losses = _updated(batch, compiled=False, extra=extra)
     fast, fast_losses = _updated(batch, compiled=True, extra=extra)
+    assert not fast.updater._eager  # compiled, not the eager fallback
     init = PPOTrainer(compose_config("train", [*BASE, "controller=vices"]))
     assert plain.state.updates == fast.state.updates == 2 * 64 // 16
     for (name, p), q, p0 in zip(plain.loss.named_parameters(), fast.loss.parameters(), init.loss.parameters()):
@@ -72,8 +73,3 @@ def test_a_different_permutation_gives_different_parameters(batch, one_thread):
     other.update(batch.clone())
     diffs = [(p - q).abs().max() for p, q in zip(plain.loss.parameters(), other.loss.parameters())]
     assert max(diffs) > 1e-5
-
-
-def test_an_entropy_bonus_keeps_the_plain_update():
-    trainer = PPOTrainer(compose_config("train", [*BASE, "controller=vices", "loss.entropy_coef=0.01"]))
-    assert type(trainer.updater) is PlainUpdate

@@ -189,9 +189,7 @@ class PPOTrainer:
         # (for the MLP actor every parameter is trainable, so the list, and the optimiser's state, are as before)
         params = [p for p in [*self.actor.parameters(), *self.critic.parameters()] if p.requires_grad]
         # the compiled update where it computes the plain one's values (trainers/update.py)
-        compiled = (
-            bool(cfg.loss.get("compile_update", False)) and controller_kind(cfg) != INVERSE_DYNAMICS and float(cfg.loss.entropy_coef) == 0
-        )
+        compiled = bool(cfg.loss.get("compile_update", False)) and controller_kind(cfg) != INVERSE_DYNAMICS
         self.optim = make_optimizer(params, float(cfg.optim.lr), float(cfg.optim.eps), float(cfg.optim.weight_decay), fused=compiled)
         settings = UpdateSettings(
             epochs=int(cfg.loss.ppo_epochs),

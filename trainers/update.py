@@ -16,8 +16,9 @@ Both return the mean losses of the batch with one host synchronisation at the en
 state (the trainer's ``updates`` counter, the optimiser's moments), so a run may switch between them on resume:
 they differ by float rounding only (``tests/test_update.py`` checks the parameters after an epoch).
 
-The compiled path is used for the MLP actor without an entropy bonus (the recipe's): with a bonus the loss draws
-Monte-Carlo samples, which a compiled graph draws from another stream.  The structured actor
+The compiled path is used for the MLP actor, with or without an entropy bonus: with one the loss draws a Monte-Carlo
+sample (``TanhNormal`` has no closed-form entropy), which the compiled graph draws from torch's global generator as
+the plain update does (Inductor's ``fallback_random``).  The structured actor
 (``rmp_vices_metric_grad``) keeps the plain update too: it runs an RMP tree inside the policy, whose compiled
 double pass would take minutes to compile, and its update time is the tree's, not the framework's.
 """
@@ -150,7 +151,10 @@ class CompiledUpdate(PlainUpdate):
             probe = self.loss(flat[: self.settings.mini_batch_size])
         self._outputs = tuple(key for key in LOGGED_LOSSES if key in probe.keys())
         # one graph per loss: a fixed mini-batch shape, so no dynamic-shape tracing
-        self._compiled = torch.compile(self._losses, dynamic=False)
+        # fallback_random: every random draw in the graph (the entropy bonus's Monte-Carlo sample: a TanhNormal has no
+        # closed-form entropy) stays on torch's global generator, as the plain update's, where Inductor would replace
+        # some random ops with its own Philox stream
+        self._compiled = torch.compile(self._losses, dynamic=False, options={"fallback_random": True})
 
     def _run(self, columns: Sequence[Tensor]) -> Tensor:
         """Forward and backward of one mini-batch; the logged losses."""
