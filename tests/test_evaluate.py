@@ -485,3 +485,30 @@ def test_runs_trained_with_task_options_get_their_own_table_row():
             compose_config("train", ["task=door", f"controller={controller}", f"+controller.{group}.metric_shape_only=true"])
         )
         assert shape["variant"] == ", ".join(part for part in ("metric shape only", full["variant"]) if part)
+
+
+def test_runs_trained_with_other_learning_settings_get_their_own_table_row():
+    """A run trained with another PPO (an entropy bonus, another learning rate) is labelled by the settings that differ
+    from configs/train.yaml, never pooled with the default runs; how the update or the collection is computed is not a
+    difference, and a key missing from an old run's config counts as the default."""
+    from omegaconf import open_dict
+
+    from trainers.config import compose_config
+    from trainers.evaluate import _tree_fields
+
+    base = ["task=door", "controller=vices"]
+    default = _tree_fields(compose_config("train", base))
+    entropy = _tree_fields(compose_config("train", [*base, "loss.entropy_coef=0.01", "optim.lr=1e-4"]))
+    assert default["variant"] == ""
+    assert entropy["variant"] == "training: loss.entropy_coef=0.01, optim.lr=0.0001"
+    same = _tree_fields(compose_config("train", [*base, "loss.compile_update=false", "collector.workers=0", "loss.entropy_coef=0.0"]))
+    assert same == default
+    old = compose_config("train", base)
+    with open_dict(old):
+        del old.loss["anneal_clip_epsilon"]  # a key the trainer gained later
+    assert _tree_fields(old) == default
+    frames = 1_503_232
+    results = [_fake_result("door", "vices", frames, [], seed=0, **default), _fake_result("door", "vices", frames, [], seed=1, **entropy)]
+    assert len({row["controller"] for row in table_rows(results)}) == 2
+    trees = {"door": evaluate_module.task_default_tree("door")}
+    assert [evaluate_module.is_default_row(r, trees) for r in results] == [True, False]

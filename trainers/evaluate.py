@@ -306,12 +306,57 @@ CONTROLLER_OPTIONS_LABEL = "controller: "
 #: ``controller.kwargs`` a label does not name this way: the tree (its own part), the learned metric (the controller's
 #: name and :data:`SHAPE_ONLY_LABEL`) and the compiled tree (the same tree, compiled).
 _LABELLED_ELSEWHERE = frozenset({"tree_options", "learn_metric", "metric_shape_only", "compile_tree"})
+#: How a row label names the learning settings a run was trained with where they differ from the trainer's defaults
+#: (e.g. ``training: loss.entropy_coef=0.01``): another PPO is another row.
+TRAINING_LABEL = "training: "
+#: The config sections (and single keys) whose values change what PPO learns; a run's values are compared with
+#: ``configs/train.yaml``'s.  Left out: how the same update is computed (``loss.compile_update``), where collection
+#: runs (``collector.workers``/``backend``: another split of the same envs) and bookkeeping (logger, checkpoints).
+_TRAINING_SECTIONS = ("loss", "optim", "model", "obs_norm")
+_TRAINING_KEYS = ("collector.frames_per_batch",)
+_NOT_TRAINING = frozenset({"loss.compile_update"})
 
 
 def _default_task(variant: str) -> bool:
     """Whether a result's ``variant`` leaves the task as it is by default: the default arm, the default episode length,
     no task options and no controller options besides the tree."""
-    return all(label not in variant for label in (TASK_OPTIONS_LABEL, ROBOT_LABEL, EPISODE_LABEL, CONTROLLER_OPTIONS_LABEL))
+    labels = (TASK_OPTIONS_LABEL, ROBOT_LABEL, EPISODE_LABEL, CONTROLLER_OPTIONS_LABEL, TRAINING_LABEL)
+    return all(label not in variant for label in labels)
+
+
+@functools.lru_cache(maxsize=4)
+def default_training_settings(config_dir: str | Path | None = None) -> dict[str, Any]:
+    """The trainer's default learning settings (``configs/train.yaml``), flattened to ``{"loss.entropy_coef": 0.0, ...}``
+    over :data:`_TRAINING_SECTIONS` and :data:`_TRAINING_KEYS`."""
+    return _training_settings(OmegaConf.load(Path(config_dir or CONFIG_DIR) / "train.yaml"))
+
+
+def _training_settings(cfg: DictConfig) -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for section in _TRAINING_SECTIONS:
+        node = cfg.get(section, None)
+        for key, value in (OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else {}).items():
+            flat[f"{section}.{key}"] = value
+    for key in _TRAINING_KEYS:
+        value = OmegaConf.select(cfg, key, default=None)
+        if value is not None:
+            flat[key] = value
+    return {key: value for key, value in flat.items() if key not in _NOT_TRAINING}
+
+
+def training_label(cfg: DictConfig) -> str:
+    """``"loss.entropy_coef=0.01"``: the run's learning settings that differ from the trainer's defaults (``""``: none).
+    A key the run's config lacks (added to the trainer after it was trained) counts as the default, the behaviour
+    the key was added to keep."""
+    defaults = default_training_settings()
+    given = _training_settings(cfg)
+    return ", ".join(f"{key}={short_value(given[key])}" for key in sorted(given) if key in defaults and _differs(given[key], defaults[key]))
+
+
+def _differs(value: Any, default: Any) -> bool:
+    if isinstance(value, (int, float)) and isinstance(default, (int, float)) and not isinstance(value, bool):
+        return not math.isclose(float(value), float(default), rel_tol=1e-12, abs_tol=0.0)
+    return value != default
 
 
 @functools.lru_cache(maxsize=4)
@@ -327,7 +372,8 @@ def _tree_fields(cfg: DictConfig) -> dict[str, str]:
     (``task.env_kwargs``: another reward or episode end is another row of Table I, never pooled with the task's
     default; so is another arm; the controller's options besides its tree lead those, ``controller``), then the
     episode length if it is not the trainer's default (``episode``: the
-    protocol evaluates a run on episodes of its own length, so runs of different lengths are different rows).  A
+    protocol evaluates a run on episodes of its own length, so runs of different lengths are different rows), then the
+    learning settings that differ from the trainer's defaults (``training``: :func:`training_label`).  A
     learned metric kept to its shape (``metric_shape_only``) leads the label."""
     options = run_tree_options(cfg)
     canonical = None if options is None else canonical_tree_options(options)
@@ -347,7 +393,9 @@ def _tree_fields(cfg: DictConfig) -> dict[str, str]:
         f"{key}={short_value(value)}" for key, value in sorted(controller_kwargs.items()) if key not in _LABELLED_ELSEWHERE
     )
     controller_part = f"{CONTROLLER_OPTIONS_LABEL}{controller_label}" if controller_label else ""
-    parts = (metric_part, tree_variant(options), controller_part, robot_label, task_part, episode_part)
+    training = training_label(cfg)
+    training_part = f"{TRAINING_LABEL}{training}" if training else ""
+    parts = (metric_part, tree_variant(options), controller_part, robot_label, task_part, episode_part, training_part)
     variant = ", ".join(part for part in parts if part)
     return {"tree_options": json.dumps(canonical, sort_keys=True), "variant": variant}
 
