@@ -116,9 +116,10 @@ def test_evaluate_writes_a_table_i_row(trained):
         rows = list(csv.DictReader(f))
     assert len(rows) == 1
     row = rows[0]
-    assert (row["controller"], row["task"], row["runs"], row["episodes"]) == ("rmp_vices_metric_grad [episode: 4 steps]", "door", "1", "2")
+    label = "episode: 4 steps, training: collector.frames_per_batch=8, loss.mini_batch_size=4, loss.ppo_epochs=2"
+    assert (row["controller"], row["task"], row["runs"], row["episodes"]) == (f"rmp_vices_metric_grad [{label}]", "door", "1", "2")
     assert math.isfinite(float(row["reward_mean"])) and float(row["reward_std"]) >= 0
-    assert "| RMP-VICES + metric (PPO gradient) [episode: 4 steps] | door-open |" in (trained / "eval" / "table_i.md").read_text()
+    assert f"| RMP-VICES + metric (PPO gradient) [{label}] | door-open |" in (trained / "eval" / "table_i.md").read_text()
 
 
 def test_resume_is_exact(tmp_path):

@@ -47,8 +47,9 @@ from trainers.ppo import PPOTrainer, check_resumable
 TINY = ["env.compile_tree=false", "env.num_envs=2", "env.episode_steps=4", "env.ticks=2", "collector.frames_per_batch=8"]
 TINY += ["collector.batches=2", "loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
 EVAL = {"episodes": 2, "episode_steps": 2, "num_envs": 2, "seed": 5}
-#: How a row label names the tiny runs' 4-step episodes (not the trainer's default length), after any tree variant.
-TINY_EPISODE = "episode: 4 steps"
+#: How a row label names the tiny runs' 4-step episodes (not the trainer's default length), after any tree variant,
+#: and their small PPO batches (not the trainer's learning settings).
+TINY_EPISODE = "episode: 4 steps, training: collector.frames_per_batch=8, loss.mini_batch_size=4, loss.ppo_epochs=1"
 
 
 @pytest.fixture(scope="module")

@@ -172,7 +172,8 @@ def test_ray_checkpoint_evaluates(worker_runs, tmp_path):
             ]
         )
     assert code == 0
-    rows = [line for line in out.getvalue().splitlines() if line.startswith("| RMP-VICES [episode: 8 steps] | traj")]
+    label = "| RMP-VICES [episode: 8 steps, training: "  # the tiny run's small PPO batches follow its episode length
+    rows = [line for line in out.getvalue().splitlines() if line.startswith(label) and "| traj" in line]
     assert len(rows) == 1
     cells = [cell.strip() for cell in rows[0].strip("|").split("|")]
     assert cells[-1] == "2" and cells[-2] == "1"  # 2 episodes of the one run
