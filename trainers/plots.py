@@ -211,15 +211,20 @@ def plot_training_curves(runs, path: Path, *, titles: Mapping[str, str] | None =
             if row == len(CURVES) - 1:
                 ax.set_xlabel("agent frames")
     # one legend per column, under it: every row of a column has the same series (the first row that has them all)
+    legends = []
     for col in range(len(tasks)):
         column = [axes[row][col] for row in range(len(CURVES))]
         ax = max(column, key=lambda a: len(a.get_legend_handles_labels()[0]))
         handles, labels = ax.get_legend_handles_labels()
         if handles:
-            column[-1].legend(handles, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.35), frameon=False)
+            legend = column[-1].legend(handles, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.35), frameon=False)
+            # outside tight_layout: a long legend (one entry per variant) would otherwise squeeze the panels above it;
+            # the saved canvas grows to hold it instead (bbox_extra_artists)
+            legend.set_in_layout(False)
+            legends.append(legend)
     note = "mean ± std over seeds" + (f"; moving mean over {window} logged values" if window > 1 else "")
     fig.suptitle(note, fontsize=8, y=1.0, color="0.3")
     fig.tight_layout()
-    fig.savefig(path, dpi=120, bbox_inches="tight")
+    fig.savefig(path, dpi=120, bbox_inches="tight", bbox_extra_artists=legends)
     plt.close(fig)
     return path
