@@ -44,6 +44,9 @@
 #   EXTRA='+controller.kwargs.tree_options={collision:{cutoff:0.05},contact_plane_collision:{cutoff:0.1},hand_geoms:[hand_geom],moving_planes:true}' \
 #     CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_table5 TASKS=door DOOR_SEEDS="0 1 3" TRAJ_SEEDS="" ./scripts/train_results.sh
 #                                                                # door, moving planes with the table's damper within 5 cm
+#   EXTRA='loss.entropy_coef=0.01' CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_entropy TASKS=door \
+#     DOOR_SEEDS="1 3" TRAJ_SEEDS="" ./scripts/train_results.sh
+#                                                                # door, the door's own tree, PPO with an entropy bonus
 #   BATCHES=367 OUTPUT=results/b367_workers TASKS="" TRAJ_SEEDS=0 ./scripts/train_results.sh
 #                                                                # traj x both x seed 0 with 2 collector workers and the
 #                                                                #   compiled update (the trainer's defaults)
