@@ -319,16 +319,22 @@ _NOT_TRAINING = frozenset({"loss.compile_update"})
 
 def _default_task(variant: str) -> bool:
     """Whether a result's ``variant`` leaves the task as it is by default: the default arm, the default episode length,
-    no task options and no controller options besides the tree."""
+    no task options, no controller options besides the tree and the trainer's learning settings."""
     labels = (TASK_OPTIONS_LABEL, ROBOT_LABEL, EPISODE_LABEL, CONTROLLER_OPTIONS_LABEL, TRAINING_LABEL)
     return all(label not in variant for label in labels)
+
+
+@functools.lru_cache(maxsize=4)
+def _train_defaults(config_dir: str | Path | None = None) -> DictConfig:
+    """``configs/train.yaml`` as written (read once per config directory, not once per evaluated run)."""
+    return OmegaConf.load(Path(config_dir or CONFIG_DIR) / "train.yaml")
 
 
 @functools.lru_cache(maxsize=4)
 def default_training_settings(config_dir: str | Path | None = None) -> dict[str, Any]:
     """The trainer's default learning settings (``configs/train.yaml``), flattened to ``{"loss.entropy_coef": 0.0, ...}``
     over :data:`_TRAINING_SECTIONS` and :data:`_TRAINING_KEYS`."""
-    return _training_settings(OmegaConf.load(Path(config_dir or CONFIG_DIR) / "train.yaml"))
+    return _training_settings(_train_defaults(config_dir))
 
 
 def _training_settings(cfg: DictConfig) -> dict[str, Any]:
@@ -359,11 +365,9 @@ def _differs(value: Any, default: Any) -> bool:
     return value != default
 
 
-@functools.lru_cache(maxsize=4)
 def default_episode_steps(config_dir: str | Path | None = None) -> int:
-    """The trainer's default ``env.episode_steps`` (``configs/train.yaml``: the paper's 1024 agent steps); read once
-    per config directory, not once per evaluated run."""
-    return int(OmegaConf.load(Path(config_dir or CONFIG_DIR) / "train.yaml").env.episode_steps)
+    """The trainer's default ``env.episode_steps`` (``configs/train.yaml``: the paper's 1024 agent steps)."""
+    return int(_train_defaults(config_dir).env.episode_steps)
 
 
 def _tree_fields(cfg: DictConfig) -> dict[str, str]:
