@@ -368,10 +368,28 @@ def test_figure_groups_show_the_default_rows_in_fig_4_and_5():
         _fake_result("door", "rmp_vices", 1503232, [7.0], door_tree, "moving_planes=True"),
         _fake_result("door", "rmp_vices_metric_action", 1503232, [8.0]),
     ]
+    results += [
+        _fake_result("door", "rmp_vices", 1503232, [9.0], door_tree, "training: loss.entropy_coef=0.01"),
+        _fake_result("traj", "vices", 1503232, [10.0], None, "task: progress_reward=True"),
+        _fake_result("door", "rmp_vices", 1503232, [11.0], '{"planes": false}', "planes=False, task: wide=True"),
+        _fake_result("traj", "rmp_vices", 163840, [12.0], '{"planes": false}', "planes=False"),
+        _fake_result("block", "vices", 655360, [13.0]),
+        _fake_result("block", "vices", 1503232, [14.0]),
+    ]
     main, variants = figure_groups(results)
-    assert main == [0, 1, 4, 6]
-    # every run of a budget with a run the main figure leaves out, the default rows among them for reference
-    assert variants == {163840: [3], 1503232: [0, 1, 2, 4, 5, 6, 7]}
+    assert main == [0, 1, 4, 6, 13]
+    # one figure per budget and question, with the default rows of that budget and of its tasks for reference; a
+    # tree variant trained on other task options belongs to the task options; a default row of a smaller budget
+    # that no variants figure holds gets one of its own
+    assert variants == {
+        (163840, "tree"): [3, 11],
+        (655360, "default"): [12],
+        (1503232, "metric"): [4, 6, 7],
+        (1503232, "training"): [4, 6, 8],
+        (1503232, "task"): [0, 1, 4, 6, 9, 10],
+        (1503232, "tree"): [0, 1, 2, 4, 5, 6],
+    }
+    assert [key[1] for key in variants][2:] == ["metric", "training", "task", "tree"]  # the order of the files
 
 
 def test_figures_hold_the_forces_and_curves_of_their_runs(tmp_path, monkeypatch):
@@ -411,6 +429,12 @@ def test_figures_hold_the_forces_and_curves_of_their_runs(tmp_path, monkeypatch)
     assert label == "RMP-VICES (2 seeds)"
     np.testing.assert_array_equal(x, [8, 16])
     np.testing.assert_allclose(y, [2.0, 4.0])  # the mean over the two seeds
+    # a seed trained twice (e.g. also with collector workers) is a third run, not a third seed
+    lines.clear()
+    plots.plot_training_curves([*runs, ("traj", "rmp_vices", 0, runs[1][3])], tmp_path / "c.png")
+    ((_, label, _, y),) = [line for line in lines if line[1]]
+    assert label == "RMP-VICES (3 runs, 2 seeds)"
+    np.testing.assert_allclose(y, [(1 + 3 + 3) / 3, (3 + 5 + 5) / 3])
 
 
 def test_training_curves_say_why_the_episode_reward_is_empty(tmp_path, monkeypatch):

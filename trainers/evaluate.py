@@ -18,8 +18,10 @@ episodes, collisions and joint-limit events per 100 episodes; with ``split_colli
 100 episodes of each kind, :data:`rmp_torch.schema.COLLISION_KINDS`), ``episodes.csv`` (one row per episode, with
 the geom names and kind of its first collision and its collisions by kind),
 ``collision_forces.png`` (paper Fig. 4) and ``training_curves.png`` (paper Fig. 5, from the runs' CSV logs) of the
-default rows (:func:`figure_groups`), ``collision_forces_variants_{frames}.png`` / ``training_curves_variants_{frames}.png``
-of every run of a budget that has other trees or controllers, and, with ``gif=true``, ``rollout_{task}_{controller}.gif``.
+default rows (:func:`figure_groups`), ``collision_forces_variants_{frames}_{question}.png`` /
+``training_curves_variants_{frames}_{question}.png`` of the runs of a budget with other trees, controllers or settings,
+one figure per question (:data:`VARIANT_QUESTIONS`: tree options, task options, learning settings, ...) with the
+default rows of that budget for reference, and, with ``gif=true``, ``rollout_{task}_{controller}.gif``.
 """
 
 from __future__ import annotations
@@ -692,13 +694,46 @@ def is_default_row(result: EvalResult, default_trees: Mapping[str, str]) -> bool
     return result.controller == "vices" or result.tree_options == default_trees[result.task]
 
 
-def figure_groups(results: list[EvalResult]) -> tuple[list[int], dict[int, list[int]]]:
+#: The questions of the variants figures: (name in the file, title, what puts a run in it).  A run's question is the
+#: first that matches, so a tree variant trained with another reward or learning setting goes with that setting: the
+#: setting changes what is learned more than the tree option it is combined with.
+VARIANT_QUESTIONS: tuple[tuple[str, str], ...] = (
+    ("metric", "learned metrics"),
+    ("training", "learning settings"),
+    ("controller", "controller options"),
+    ("robot", "other arms"),
+    ("task", "task options"),
+    ("tree", "tree options"),
+    ("default", "the default rows"),
+)
+_QUESTION_LABELS = {
+    "training": (TRAINING_LABEL,),
+    "controller": (CONTROLLER_OPTIONS_LABEL,),
+    "robot": (ROBOT_LABEL,),
+    "task": (TASK_OPTIONS_LABEL, EPISODE_LABEL),
+}
+
+
+def variant_question(result: EvalResult) -> str:
+    """Which variants figure a run that is not a default row belongs to (:data:`VARIANT_QUESTIONS`): ``"metric"`` for
+    a learned-metric controller, else the first of ``training`` / ``controller`` / ``robot`` / ``task`` whose label part
+    its ``variant`` carries, else ``"tree"`` (another tree, or RMP-VICES with the global tree on a task with its own)."""
+    if result.controller not in PAPER_CONTROLLERS:
+        return "metric"
+    for question, labels in _QUESTION_LABELS.items():
+        if any(label in result.variant for label in labels):
+            return question
+    return "tree"
+
+
+def figure_groups(results: list[EvalResult]) -> tuple[list[int], dict[tuple[int, str], list[int]]]:
     """Which results each figure shows: ``(main, variants)``, indices into ``results``.
 
     ``main`` (Fig. 4 and 5): per task the default rows (:func:`is_default_row`) of the largest budget that has one,
     the paper's budget in the shipped results; a task without a default row: all its runs of its largest budget.
-    ``variants``: per budget (agent frames) every run of that budget, the default rows included for reference, for
-    each budget that holds a run ``main`` does not show."""
+    ``variants``: per ``(budget in agent frames, question)`` (:func:`variant_question`) the runs of that budget and
+    question that ``main`` does not show, with the default rows of the same budget and tasks for reference; default
+    rows of a smaller budget that none of those holds go to ``(budget, "default")``."""
     trees = {task: task_default_tree(task) for task in {r.task for r in results}}
     main: list[int] = []
     for task in sorted(trees):
@@ -708,13 +743,23 @@ def figure_groups(results: list[EvalResult]) -> tuple[list[int], dict[int, list[
         top = max(int(results[i].frames) for i in pool)
         main += [i for i in pool if int(results[i].frames) == top]
     shown = set(main)
-    budgets = sorted({int(r.frames) for r in results})
+    grouped: dict[tuple[int, str], list[int]] = defaultdict(list)
+    for i, r in enumerate(results):
+        if i not in shown and not is_default_row(r, trees):
+            grouped[(int(r.frames), variant_question(r))].append(i)
+    order = [name for name, _ in VARIANT_QUESTIONS]
     variants = {}
-    for frames in budgets:
-        these = [i for i, r in enumerate(results) if int(r.frames) == frames]
-        if any(i not in shown for i in these):
-            variants[frames] = these
-    return sorted(main), variants
+    for frames, question in sorted(grouped, key=lambda key: (key[0], order.index(key[1]))):
+        these = grouped[(frames, question)]
+        tasks = {results[i].task for i in these}
+        reference = [i for i, r in enumerate(results) if int(r.frames) == frames and r.task in tasks and is_default_row(r, trees)]
+        variants[(frames, question)] = sorted(these + reference)
+    # default rows of a smaller budget that no variants figure holds for reference: a figure of their own
+    placed = shown.union(*variants.values())
+    for i, r in enumerate(results):
+        if i not in placed:
+            variants.setdefault((int(r.frames), "default"), []).append(i)
+    return sorted(main), dict(sorted(variants.items(), key=lambda item: (item[0][0], order.index(item[0][1]))))
 
 
 def _own_tree_name(task: str) -> str:
@@ -732,8 +777,8 @@ def _figure_key(result: EvalResult, default_trees: Mapping[str, str]) -> str:
 
 
 def write_figures(results: list[EvalResult], out_dir: Path) -> dict[str, Path]:
-    """Fig. 4 and 5 of the default rows, and a pair of figures per budget with other trees or controllers
-    (:func:`figure_groups`); returns the files by output name."""
+    """Fig. 4 and 5 of the default rows, and a pair of figures per budget and question with other trees, controllers
+    or settings (:func:`figure_groups`); returns the files by output name."""
     main, variants = figure_groups(results)
     trees = {task: task_default_tree(task) for task in {r.task for r in results}}
     outputs: dict[str, Path] = {}
@@ -756,10 +801,11 @@ def write_figures(results: list[EvalResult], out_dir: Path) -> dict[str, Path]:
     # the main figure holds one tree per controller and task: its groups are the controllers
     main_keys = [results[i].controller if is_default_row(results[i], trees) else _label(results[i]) for i in main]
     pair(main, main_keys, titles, "")
-    for frames, indices in variants.items():
+    questions = dict(VARIANT_QUESTIONS)
+    for (frames, question), indices in variants.items():
         label = _frames_label(frames)
-        every = {results[i].task: f"every run at {label} frames" for i in indices}
-        pair(indices, [_figure_key(results[i], trees) for i in indices], every, f"_variants_{label}")
+        heading = {results[i].task: f"{questions[question]} at {label} frames" for i in indices}
+        pair(indices, [_figure_key(results[i], trees) for i in indices], heading, f"_variants_{label}_{question}")
     return outputs
 
 

@@ -12,6 +12,7 @@ other trees and controllers in figures of their own).
 
 from __future__ import annotations
 
+import itertools
 import textwrap
 from collections import defaultdict
 from collections.abc import Mapping
@@ -29,8 +30,12 @@ from trainers.config import split_variant_label, variant_label  # noqa: E402
 from trainers.logs import read_scalar  # noqa: E402
 
 COLORS = {"vices": "tab:red", "rmp_vices": "tab:blue", "rmp_vices_metric_action": "tab:green", "rmp_vices_metric_grad": "tab:purple"}
-#: colours of the groups without a fixed one (tree variants), in order; tab:red and tab:blue are VICES' and RMP-VICES'
-OTHER_COLORS = ("tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:gray", "tab:olive", "tab:cyan", "gold", "black")
+#: colours of the groups without a fixed one (tree variants), in order: matplotlib's tab20 without its two blues and
+#: two reds (VICES' and RMP-VICES'), then black and gold — 18, so a variants figure of up to 18 groups repeats none
+OTHER_COLORS = (
+    "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf", "black",
+    "#ffbb78", "#98df8a", "#c5b0d5", "#c49c94", "#f7b6d2", "#c7c7c7", "#dbdb8d", "#9edae5", "gold",
+)  # fmt: skip
 LABELS = {
     "vices": "VICES",
     "rmp_vices": "RMP-VICES",
@@ -70,8 +75,8 @@ def _frames_of(budget: str) -> float:
 
 def _colors(keys) -> dict[str, str]:
     """A colour per plot group, the same in every panel: the controller's own for a plain controller (any budget),
-    else the next of :data:`OTHER_COLORS` (groups sorted)."""
-    colors, others = {}, iter(OTHER_COLORS * 4)
+    else the next of :data:`OTHER_COLORS` (groups sorted; past the 18th they repeat)."""
+    colors, others = {}, itertools.cycle(OTHER_COLORS)
     for key in sorted(set(keys)):
         label = key.partition("@")[0]
         colors[key] = COLORS[label] if label in COLORS else next(others)
@@ -171,6 +176,14 @@ def no_episode_note(steps: set[int]) -> str:
     return "no episode finished yet"
 
 
+def runs_of_seeds(seeds: list[int]) -> str:
+    """``"3 seeds"``, or ``"4 runs, 3 seeds"`` where a seed was trained more than once (e.g. also with collector
+    workers): a band over 4 runs of 3 seeds is not one over 4 seeds."""
+    n, distinct = len(seeds), len(set(seeds))
+    seeds_text = f"{distinct} seed{'s' if distinct != 1 else ''}"
+    return seeds_text if n == distinct else f"{n} runs, {seeds_text}"
+
+
 def plot_training_curves(runs, path: Path, *, titles: Mapping[str, str] | None = None) -> Path:
     """Fig. 5 from ``runs``: ``(task, group, seed, run_dir)`` tuples (one per seed; group: a controller, or
     ``controller@budget`` from :func:`trainers.evaluate.budget_keys`).  One column per task, one row per
@@ -191,16 +204,16 @@ def plot_training_curves(runs, path: Path, *, titles: Mapping[str, str] | None =
         for row, (name, label) in enumerate(CURVES):
             ax = axes[row][col]
             for group in groups:
-                dirs = [d for t, c, _, d in runs if t == task and c == group]
-                curves = [read_scalar(d, name) for d in dirs]
+                members = [(seed, d) for t, c, seed, d in runs if t == task and c == group]
+                curves = [read_scalar(d, name) for _, d in members]
                 if not any(c[0].size for c in curves):
                     continue
+                seeds = [seed for (seed, _), c in zip(members, curves) if c[0].size]
                 curves = [(steps, smooth(values, window)) for steps, values in curves]
                 frames, mean, std = _mean_std(curves)
-                n = sum(c[0].size > 0 for c in curves)
                 marker = "o" if frames.size < 30 else None  # short runs: a line of 1-2 points is invisible
                 style = _style(group, groups, colors)
-                ax.plot(frames, mean, marker=marker, label=_wrap(f"{_label(group)} ({n} seed{'s' if n != 1 else ''})"), **style)
+                ax.plot(frames, mean, marker=marker, label=_wrap(f"{_label(group)} ({runs_of_seeds(seeds)})"), **style)
                 ax.fill_between(frames, mean - std, mean + std, color=style["color"], alpha=0.25 if len(groups) <= 3 else 0.1)
             if name == "train/reward" and not ax.lines:
                 steps = {s for t, _, _, d in runs if t == task and (s := episode_steps_of(d)) is not None}
