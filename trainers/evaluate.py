@@ -694,9 +694,9 @@ def is_default_row(result: EvalResult, default_trees: Mapping[str, str]) -> bool
     return result.controller == "vices" or result.tree_options == default_trees[result.task]
 
 
-#: The questions of the variants figures: (name in the file, title, what puts a run in it).  A run's question is the
-#: first that matches, so a tree variant trained with another reward or learning setting goes with that setting: the
-#: setting changes what is learned more than the tree option it is combined with.
+#: The questions of the variants figures, in file order: (name in the file name, title).  A run's question is the
+#: first that matches (:func:`variant_question`), so a tree variant trained with another reward or learning setting
+#: goes with that setting: the setting changes what is learned more than the tree option it is combined with.
 VARIANT_QUESTIONS: tuple[tuple[str, str], ...] = (
     ("metric", "learned metrics"),
     ("training", "learning settings"),
