@@ -735,30 +735,28 @@ def figure_groups(results: list[EvalResult]) -> tuple[list[int], dict[tuple[int,
     question that ``main`` does not show, with the default rows of the same budget and tasks for reference; default
     rows of a smaller budget that none of those holds go to ``(budget, "default")``."""
     trees = {task: task_default_tree(task) for task in {r.task for r in results}}
+    defaults = {i for i, r in enumerate(results) if is_default_row(r, trees)}
     main: list[int] = []
     for task in sorted(trees):
         mine = [i for i, r in enumerate(results) if r.task == task]
-        default = [i for i in mine if is_default_row(results[i], trees)]
-        pool = default or mine
+        pool = [i for i in mine if i in defaults] or mine
         top = max(int(results[i].frames) for i in pool)
         main += [i for i in pool if int(results[i].frames) == top]
     shown = set(main)
-    grouped: dict[tuple[int, str], list[int]] = defaultdict(list)
+    variants: dict[tuple[int, str], list[int]] = defaultdict(list)
     for i, r in enumerate(results):
-        if i not in shown and not is_default_row(r, trees):
-            grouped[(int(r.frames), variant_question(r))].append(i)
-    order = [name for name, _ in VARIANT_QUESTIONS]
-    variants = {}
-    for frames, question in sorted(grouped, key=lambda key: (key[0], order.index(key[1]))):
-        these = grouped[(frames, question)]
+        if i not in shown and i not in defaults:
+            variants[(int(r.frames), variant_question(r))].append(i)
+    for (frames, _), these in variants.items():
         tasks = {results[i].task for i in these}
-        reference = [i for i, r in enumerate(results) if int(r.frames) == frames and r.task in tasks and is_default_row(r, trees)]
-        variants[(frames, question)] = sorted(these + reference)
+        these += [i for i in defaults if int(results[i].frames) == frames and results[i].task in tasks]
+        these.sort()
     # default rows of a smaller budget that no variants figure holds for reference: a figure of their own
     placed = shown.union(*variants.values())
     for i, r in enumerate(results):
         if i not in placed:
-            variants.setdefault((int(r.frames), "default"), []).append(i)
+            variants[(int(r.frames), "default")].append(i)
+    order = [name for name, _ in VARIANT_QUESTIONS]
     return sorted(main), dict(sorted(variants.items(), key=lambda item: (item[0][0], order.index(item[0][1]))))
 
 
