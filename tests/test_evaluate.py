@@ -34,9 +34,11 @@ TINY = ["env.compile_tree=false", "env.num_envs=2", "env.episode_steps=6", "env.
 TINY += ["collector.frames_per_batch=8", "collector.batches=2"]
 TINY += ["loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
 EVAL = ["episodes=5", "num_envs=2", "episode_steps=4", "seed=3"]
-#: How Table I labels the tiny runs: their 6-step episodes are not the trainer's default length, their small PPO
-#: batches not its learning settings.
-TINY_VARIANT = "episode: 6 steps, training: collector.frames_per_batch=8, loss.mini_batch_size=4, loss.ppo_epochs=1"
+#: How Table I labels the tiny runs: their 6-step episodes are not the trainer's default length, their 2 envs, 2 ticks
+#: and small PPO batches not its learning settings.
+TINY_VARIANT = (
+    "episode: 6 steps, training: collector.frames_per_batch=8, env.num_envs=2, env.ticks=2, loss.mini_batch_size=4, loss.ppo_epochs=1"
+)
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Trainer wiring of ``controller=rmp_vices_metric_grad`` (issue 6 §2/§3): the structured actor trained end to end.
+"""Trainer wiring of ``controller=rmp_vices_metric_grad``: the structured actor trained end to end.
 
 The env is ``InverseDynamicsTransform`` + ``AgentRateTransform`` (the agent's action is ``q̈``), the actor is
 ``trainers.structured.make_structured_actor`` (the RMP tree inside the policy), and the PPO batch keeps the robot
@@ -116,7 +116,9 @@ def test_evaluate_writes_a_table_i_row(trained):
         rows = list(csv.DictReader(f))
     assert len(rows) == 1
     row = rows[0]
-    label = "episode: 4 steps, training: collector.frames_per_batch=8, loss.mini_batch_size=4, loss.ppo_epochs=2"
+    label = (
+        "episode: 4 steps, training: collector.frames_per_batch=8, env.num_envs=2, env.ticks=2, loss.mini_batch_size=4, loss.ppo_epochs=2"
+    )
     assert (row["controller"], row["task"], row["runs"], row["episodes"]) == (f"rmp_vices_metric_grad [{label}]", "door", "1", "2")
     assert math.isfinite(float(row["reward_mean"])) and float(row["reward_std"]) >= 0
     assert f"| RMP-VICES + metric (PPO gradient) [{label}] | door-open |" in (trained / "eval" / "table_i.md").read_text()

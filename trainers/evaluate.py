@@ -312,10 +312,12 @@ _LABELLED_ELSEWHERE = frozenset({"tree_options", "learn_metric", "metric_shape_o
 #: (e.g. ``training: loss.entropy_coef=0.01``): another PPO is another row.
 TRAINING_LABEL = "training: "
 #: The config sections (and single keys) whose values change what PPO learns; a run's values are compared with
-#: ``configs/train.yaml``'s.  Left out: how the same update is computed (``loss.compile_update``), where collection
+#: ``configs/train.yaml``'s.  The env keys are among them: the number of envs sets how many agent steps of each env
+#: one batch holds, and the ticks and substeps set the agent's and the control loop's rates (the evaluation runs a
+#: checkpoint at its own rates).  Left out: how the same update is computed (``loss.compile_update``), where collection
 #: runs (``collector.workers``/``backend``: another split of the same envs) and bookkeeping (logger, checkpoints).
 _TRAINING_SECTIONS = ("loss", "optim", "model", "obs_norm")
-_TRAINING_KEYS = ("collector.frames_per_batch",)
+_TRAINING_KEYS = ("collector.frames_per_batch", "env.num_envs", "env.ticks", "env.substeps")
 _NOT_TRAINING = frozenset({"loss.compile_update"})
 
 
