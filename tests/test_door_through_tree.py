@@ -5,7 +5,7 @@ model that the door can be opened (hook the hand between the grip and the panel,
 hinge arc) and the block pushed (stand behind it, push along the line to the goal).  Here the same plans
 go through the controller transforms the agent uses (one VICES action per agent step, maximum
 stiffness), so a controller whose extra behaviours forbid the motion fails here instead of showing up
-as a low trained reward.  This is how the sixth session found that the paper's plane dampers (eq. 6
+as a low trained reward.  This test shows that the paper's plane dampers (eq. 6
 weighs every approaching control point at any distance) keep the hand out of the hook and the door shut
 (0.03 rad), and the block nearly still (2.1 cm).  The default tree keeps them (a 5 cm range let trained
 policies put the wrist on the table; RESULTS.md, "The plane dampers' range"), so its case is a strict

@@ -1,4 +1,4 @@
-"""Learned metrics (issue 6 §1–2): ``rmp_torch.metric``, the metric inputs of the leaves, the 25-D
+"""Learned metrics: ``rmp_torch.metric``, the metric inputs of the leaves, the 25-D
 ``RMPVICESTransform(learn_metric=True)``, and the structured actor of ``trainers/structured.py``.
 
 Oracles: a Cholesky factor written here in numpy; the fixed-metric tree / transform (neutral parameters must
