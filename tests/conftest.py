@@ -13,6 +13,12 @@ os.environ.setdefault("RL_WARNINGS", "0")
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
+# Under pytest-xdist (pyproject.toml: one worker per core) each worker keeps to its share of the cores: torch's
+# default of one thread per core in every worker would oversubscribe them, and small ops stall when a thread waits.
+_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+if _WORKERS > 1:
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // _WORKERS))
+
 
 @pytest.fixture
 def one_thread():

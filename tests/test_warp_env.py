@@ -157,8 +157,10 @@ def test_collisions_match_mujoco_c(warp_env: WarpTrajFollowEnv, edit, kind: str)
     """The same collision tick, geom pair, kind, count, penalty and termination; forces within 5 % (the onset's
     penetration is a few float32 roundings deep, its force follows the penetration)."""
     _, c_agent, td_c, w_agent, td_w = synced_pair(warp_env, seed=5, edit=edit)
-    rc = c_agent.rollout(30, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_c)
-    rw = w_agent.rollout(30, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_w).cpu()
+    # 10 agent steps: every world of the C run collides by its 7th (sphere: steps 1, 0, 0, 2; floor: 5, 6, 6, 6), and
+    # the steps after a world's first end are not compared
+    rc = c_agent.rollout(10, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_c)
+    rw = w_agent.rollout(10, toward_current_via_point, break_when_any_done=False, auto_reset=False, tensordict=td_w).cpu()
     valid = until_first_done(rc)
     hit = rc["next", "safety", "collision"].squeeze(-1) & valid
     assert hit.any(1).all(), "every env of the C run must collide"

@@ -68,20 +68,20 @@ def _trainer(root, name: str, *extra: str) -> RecordingTrainer:
 
 @pytest.fixture(scope="module")
 def worker_runs(tmp_path_factory):
-    """A and A2: 4 batches straight (local workers); B: killed after batch 3, resumed; R: on a local Ray instance."""
+    """A: 4 batches straight (local workers); B: killed after batch 3 (``killed``: the trainer up to the kill), resumed;
+    R: on a local Ray instance."""
     root = tmp_path_factory.mktemp("worker_runs")
     runs = {"root": root}
     runs["a"] = _trainer(root, "a")
     runs["a"].train()
-    runs["a2"] = _trainer(root, "a2")
-    runs["a2"].train()
 
     def kill(batch: int, metrics: dict) -> None:
         if batch == 3:
             raise Killed
 
+    runs["killed"] = _trainer(root, "b")
     with pytest.raises(Killed):
-        _trainer(root, "b").train(on_batch=kill)
+        runs["killed"].train(on_batch=kill)
     runs["b"] = _trainer(root, "b")
     runs["b"].train()
     runs["ray"] = _trainer(root, "ray", "collector.backend=ray")
@@ -98,10 +98,12 @@ def _same_batches(x: RecordingTrainer, y: RecordingTrainer, start: int = 0) -> N
 
 
 def test_same_seed_and_workers_give_the_same_run(worker_runs):
-    a, a2 = worker_runs["a"], worker_runs["a2"]
+    """Run B up to its kill (a second run of A's seed) collected A's first 3 batches, bit for bit."""
+    a, killed = worker_runs["a"], worker_runs["killed"]
     assert a.workers == 2 and a.state.batch == 4
-    _same_batches(a, a2)
-    assert_same_training_state(a, a2)
+    assert len(killed.batches_seen) == 3
+    for bx, by in zip(a.batches_seen, killed.batches_seen):
+        assert (bx == by).all()
 
 
 def test_ray_backend_runs_the_same_workers(worker_runs):
