@@ -98,3 +98,7 @@ output_dir: results        # runs live in {output_dir}/{task}/{controller}/seed{
                            # other than jaco2)
 run_dir: null              # explicit run directory (overrides the layout above)
 resume: auto               # auto: continue from {run_dir}/checkpoints/last.pt if it exists | never | always
+init_from: null            # a checkpoint (file or run directory) a new run starts from: its actor, critic and observation
+                           # statistics (fine-tuning); the optimiser, counters, learning-rate schedule and RNGs start fresh.
+                           # Its task, controller, arm and networks must be this run's.  Not read when the run resumes
+                           # its own checkpoint (that already holds what the run learned from it)

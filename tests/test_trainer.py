@@ -192,6 +192,65 @@ def test_resume_is_exact(runs):
     assert all(moved)
 
 
+def test_a_run_starts_from_another_runs_checkpoint(runs, tmp_path):
+    """``init_from``: before its first batch a new run holds run A's final actor, critic and observation statistics,
+    with its own fresh optimiser and counters; it trains, and killed mid-way it resumes exactly (the start is not
+    applied again over its own checkpoint); its Table I label names the start."""
+    from trainers.evaluate import training_label
+
+    source, a = runs["root"] / "a", runs["straight"]
+    args = [*TINY, f"init_from={source}", "logger.progress=false"]
+    started = PPOTrainer(compose_config("train", [*args, f"run_dir={tmp_path / 'c'}"]))
+    started.initialise_from(source)
+    for module in ("actor", "critic"):
+        theirs, ours = getattr(a, module).state_dict(), getattr(started, module).state_dict()
+        assert all(torch.equal(theirs[k], ours[k]) for k in theirs), module
+    key = "loc.-|-.observation"
+    assert torch.equal(started.obs_norm_state["_extra_state"][key], a.obs_norm_state["_extra_state"][key])
+    assert not started.optim.state_dict()["state"] and (started.state.batch, started.state.frames) == (0, 0)
+    assert f"init_from={source}" in training_label(started.cfg)
+    # on collector workers (A ran in the trainer's process): every worker starts from A's statistics
+    on_workers = PPOTrainer(compose_config("train", [*args, "collector.workers=2", f"run_dir={tmp_path / 'g'}"]))
+    on_workers.initialise_from(source)
+    assert len(on_workers.obs_norm_workers) == 2
+    assert all(torch.equal(s["_extra_state"][key], a.obs_norm_state["_extra_state"][key]) for s in on_workers.obs_norm_workers)
+
+    straight = PPOTrainer(compose_config("train", [*args, f"run_dir={tmp_path / 'd'}"]))
+    straight.train()
+    killed = PPOTrainer(compose_config("train", [*args, f"run_dir={tmp_path / 'e'}"]))
+
+    def kill(batch: int, metrics: dict) -> None:
+        if batch == 3:
+            raise Killed
+
+    with pytest.raises(Killed):
+        killed.train(on_batch=kill)
+    resumed = PPOTrainer(compose_config("train", [*args, f"run_dir={tmp_path / 'e'}"]))
+    resumed.train()
+    assert straight.state.batch == resumed.state.batch == 4
+    assert_same_training_state(straight, resumed)
+    # the start mattered: the run trained from A's weights, not from its seed's initialisation
+    plain = PPOTrainer(compose_config("train", [*TINY, "logger.progress=false", f"run_dir={tmp_path / 'f'}"]))
+    plain.train()
+    assert not np.array_equal(read_scalar(tmp_path / "d", "train/loss_critic")[1], read_scalar(tmp_path / "f", "train/loss_critic")[1])
+
+
+def test_init_from_names_what_does_not_fit(runs, tmp_path):
+    source = runs["root"] / "a"
+    for extra, match in (
+        (["task=door"], r"init_from.*task\.name='traj'"),
+        (["model.hidden=[32,32]"], r"init_from.*model\.hidden"),
+    ):
+        trainer = PPOTrainer(compose_config("train", [*TINY, *extra, f"init_from={source}", f"run_dir={tmp_path / 'x'}"]))
+        with pytest.raises(ConfigError, match=match):
+            trainer.initialise_from(source)
+    trainer = PPOTrainer(compose_config("train", [*TINY, f"run_dir={tmp_path / 'y'}"]))
+    with pytest.raises(ConfigError, match=r"'init_from'.*no checkpoint"):
+        trainer.initialise_from(tmp_path / "nowhere")
+    with pytest.raises(ConfigError, match=r"'init_from' must be"):
+        validate_train_config(compose_config("train", [*TINY, "init_from=5"]))
+
+
 def test_resumed_logs_match_the_straight_run(runs):
     root = runs["root"]
     for name in DETERMINISTIC:

@@ -194,6 +194,9 @@ def validate_train_config(cfg: DictConfig) -> None:
     validate_tree_options(cfg)
     if cfg.resume not in ("auto", "never", "always"):
         raise ConfigError(f"'resume' must be auto, never or always, got {cfg.resume!r}")
+    init_from = cfg.get("init_from", None)
+    if init_from is not None and (not isinstance(init_from, str) or not init_from):
+        raise ConfigError(f"'init_from' must be a checkpoint path or null, got {init_from!r}")
 
 
 def _check_env_kwargs(cfg: DictConfig) -> None:

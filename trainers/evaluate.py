@@ -314,11 +314,13 @@ TRAINING_LABEL = "training: "
 #: The config sections (and single keys) whose values change what PPO learns; a run's values are compared with
 #: ``configs/train.yaml``'s.  The env keys are among them: the number of envs sets how many agent steps of each env
 #: one batch holds, and the ticks and substeps set the agent's and the control loop's rates (the evaluation runs a
-#: checkpoint at its own rates).  Left out: how the same update is computed (``loss.compile_update``), where collection
+#: checkpoint at its own rates).  A run started from another's checkpoint (``init_from``) names it: its frames count
+#: from that start.  Left out: how the same update is computed (``loss.compile_update``), where collection
 #: runs (``collector.workers``/``backend``: another split of the same envs) and bookkeeping (logger, checkpoints).
 _TRAINING_SECTIONS = ("loss", "optim", "model", "obs_norm")
-_TRAINING_KEYS = ("collector.frames_per_batch", "env.num_envs", "env.ticks", "env.substeps")
+_TRAINING_KEYS = ("collector.frames_per_batch", "env.num_envs", "env.ticks", "env.substeps", "init_from")
 _NOT_TRAINING = frozenset({"loss.compile_update"})
+_ABSENT = object()
 
 
 def _default_task(variant: str) -> bool:
@@ -348,8 +350,8 @@ def _training_settings(cfg: DictConfig) -> dict[str, Any]:
         for key, value in (OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else {}).items():
             flat[f"{section}.{key}"] = value
     for key in _TRAINING_KEYS:
-        value = OmegaConf.select(cfg, key, default=None)
-        if value is not None:
+        value = OmegaConf.select(cfg, key, default=_ABSENT)
+        if value is not _ABSENT:  # a null value is a setting (``init_from: null``), an absent key is not
             flat[key] = value
     return {key: value for key, value in flat.items() if key not in _NOT_TRAINING}
 

@@ -240,6 +240,37 @@ class PPOTrainer:
         self.state = TrainState(batch=int(state["batch"]), frames=int(state["frames"]), updates=int(state["updates"]))
         set_rng_state(state["rng"])
 
+    def initialise_from(self, path: str | Path) -> None:
+        """Start this fresh run from another run's checkpoint (``init_from``): its actor and critic weights and its
+        observation statistics; the optimiser, the counters and the RNG states stay this run's own.
+
+        Raises:
+            ConfigError: no readable checkpoint at ``path``, or one of another task, controller, arm or network
+                shape (the field named).
+        """
+        try:
+            state = load_checkpoint(path)
+        except (FileNotFoundError, CheckpointError) as err:
+            raise ConfigError(f"'init_from': {err}") from err
+        source = upgrade_run_config(OmegaConf.create(state["cfg"]))
+        for key in _INIT_MATCHES:
+            theirs, ours = OmegaConf.select(source, key, default=None), OmegaConf.select(self.cfg, key, default=None)
+            if key == "robot":  # runs from before the arm was a setting trained the Jaco
+                theirs = theirs or "jaco2"
+            if theirs != ours:
+                raise ConfigError(f"'init_from': {path} was trained with {key}={theirs!r}, this run has {ours!r}")
+        for name, module in (("actor", self.actor), ("critic", self.critic)):
+            try:
+                module.load_state_dict(state[name])
+            except RuntimeError as err:  # missing / unexpected entries or other shapes
+                raise ConfigError(f"'init_from': the {name} of {path} does not fit this run's {name}: {err}") from err
+        self.obs_norm_state = state["obs_norm"]
+        if self.workers:
+            # each worker's own statistics where the source ran as many workers; else each starts from their merge
+            theirs = state.get("obs_norm_workers")
+            fits = theirs is not None and len(theirs) == self.workers
+            self.obs_norm_workers = list(theirs) if fits else [state["obs_norm"]] * self.workers
+
     def maybe_resume(self) -> bool:
         """Load the run's newest intact checkpoint according to ``cfg.resume``; True if one was loaded.
 
@@ -302,6 +333,8 @@ class PPOTrainer:
         """
         self.dir.mkdir(parents=True, exist_ok=True)
         resumed = self.maybe_resume()
+        if not resumed and self.cfg.get("init_from", None):
+            self.initialise_from(self.cfg.init_from)
         # the logs describe the parameters being trained: rows a killed run logged after its last checkpoint (all of
         # them, when it was killed before its first) are dropped, so each step appears once
         truncate_csv_logs(self.dir, self.state.frames)
@@ -430,6 +463,11 @@ def _postfix(metrics: dict[str, float], reward: float) -> dict[str, str]:
         "collisions": f"{metrics['collisions']:.0f}",
         "joint_limits": f"{metrics['joint_limits']:.0f}",
     }
+
+
+#: What a run started from another's checkpoint (``init_from``) must share with it: the observation and the action
+#: the networks were trained on, and their shapes.
+_INIT_MATCHES = ("task.name", "controller.name", "robot", "model.hidden")
 
 
 def check_resumable(saved: DictConfig, current: DictConfig) -> None:
