@@ -48,8 +48,10 @@ TINY = ["env.compile_tree=false", "env.num_envs=2", "env.episode_steps=4", "env.
 TINY += ["collector.batches=2", "loss.mini_batch_size=4", "loss.ppo_epochs=1", "checkpoint.every=1", "logger.progress=false"]
 EVAL = {"episodes": 2, "episode_steps": 2, "num_envs": 2, "seed": 5}
 #: How a row label names the tiny runs' 4-step episodes (not the trainer's default length), after any tree variant,
-#: and their small PPO batches (not the trainer's learning settings).
-TINY_EPISODE = "episode: 4 steps, training: collector.frames_per_batch=8, loss.mini_batch_size=4, loss.ppo_epochs=1"
+#: and their 2 envs, 2 ticks and small PPO batches (not the trainer's learning settings).
+TINY_EPISODE = (
+    "episode: 4 steps, training: collector.frames_per_batch=8, env.num_envs=2, env.ticks=2, loss.mini_batch_size=4, loss.ppo_epochs=1"
+)
 
 
 @pytest.fixture(scope="module")
