@@ -50,8 +50,7 @@
 #   EXTRA='model.scale_lb=0.5' CONTROLLERS=rmp_vices BATCHES=367 OUTPUT=results/b367_scale_floor TASKS=door \
 #     DOOR_SEEDS="1 3" TRAJ_SEEDS="" ./scripts/train_results.sh
 #                                                                # door, the door's own tree, a floor of 0.5 under the
-#                                                                #   actor's noise scale (shipped: seed 1 to batch 256,
-#                                                                #   seed 3 to batch 128; the command resumes them)
+#                                                                #   actor's noise scale (it never bound: RESULTS.md)
 #   BATCHES=367 OUTPUT=results/b367_workers TASKS="" TRAJ_SEEDS=0 ./scripts/train_results.sh
 #                                                                # traj x both x seed 0 with 2 collector workers and the
 #                                                                #   compiled update (the trainer's defaults)
