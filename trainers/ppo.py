@@ -61,6 +61,7 @@ from trainers.config import (
     pin_checkpoint_every,
     pin_tree_options,
     pin_workers,
+    robot_name,
     run_dir,
     total_batches,
     upgrade_run_config,
@@ -254,9 +255,10 @@ class PPOTrainer:
             raise ConfigError(f"'init_from': {err}") from err
         source = upgrade_run_config(OmegaConf.create(state["cfg"]))
         for key in _INIT_MATCHES:
-            theirs, ours = OmegaConf.select(source, key, default=None), OmegaConf.select(self.cfg, key, default=None)
-            if key == "robot":  # runs from before the arm was a setting trained the Jaco
-                theirs = theirs or "jaco2"
+            if key == "robot":  # robot_name: a run from before the arm was a setting trained the Jaco
+                theirs, ours = robot_name(source), robot_name(self.cfg)
+            else:
+                theirs, ours = OmegaConf.select(source, key, default=None), OmegaConf.select(self.cfg, key, default=None)
             if theirs != ours:
                 raise ConfigError(f"'init_from': {path} was trained with {key}={theirs!r}, this run has {ours!r}")
         for name, module in (("actor", self.actor), ("critic", self.critic)):
