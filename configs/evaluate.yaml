@@ -10,6 +10,12 @@ episode_steps: null        # agent steps per episode (default: the checkpoint's 
 num_envs: 100              # episodes run side by side (100: the paper's 100 episodes in one round; the round lasts as long
                            # as its longest episode, and per-env cost falls with N on 2 cores: benchmarks/train.py)
 seed: 12345                # scene seed (same scenes for every controller)
+# torch intra-op threads of a fresh evaluation (null: torch's default, one per core).  Pass 1 beside a training: alone
+# on 2 cores 1 and 2 threads roll a door checkpoint out at the same rate (100 envs), beside a busy core 2 threads run
+# at half the rate and beside a 2-worker training at 1/24 (benchmarks/evaluate.py, BENCHMARKS.md).  A count given here
+# is part of the result cache's key (it changes the floating-point rounding, so the episodes differ in detail); null
+# reads the shipped caches
+torch_threads: null
 split_collisions: false    # Table I: also the collisions per 100 episodes by kind (obstacle, environment, task_object, self)
 gif: false                 # also write a short rollout gif per controller (needs OpenGL; skipped cleanly without)
 gif_steps: 60

@@ -12,6 +12,7 @@ from contextlib import redirect_stdout
 
 import numpy as np
 import pytest
+import torch
 
 from envs import TrajFollowEnv
 from rmp_torch.schema import COLLISION_KINDS
@@ -232,6 +233,7 @@ def test_training_curve_mean_and_std_over_seeds():
         (["episodes=0"], "episodes"),
         (["num_envs=-1"], "num_envs"),
         (["episode_steps=0"], "episode_steps"),
+        (["torch_threads=0"], "torch_threads"),
         ([], "checkpoint"),
         (["checkpoint=/no/such/run"], "checkpoint"),
     ],
@@ -242,6 +244,50 @@ def test_bad_eval_configs_name_the_field(overrides, field, capsys):
         validate_eval_config(cfg)
     assert main(["evaluate", *overrides]) == 2
     assert field in capsys.readouterr().err
+
+
+def test_evaluation_runs_with_its_thread_count_and_caches_apart(results_dir, tmp_path, monkeypatch):
+    """``torch_threads`` holds while a checkpoint is evaluated afresh, the caller's count comes back afterwards (also
+    when the evaluation fails), and a given count is part of the cache's key (it changes the rounding)."""
+    seen: list[int] = []
+    real = evaluate_module.evaluate_checkpoint
+
+    def recording(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(evaluate_module, "evaluate_checkpoint", recording)
+    before = torch.get_num_threads()
+    out_dir = tmp_path / "ev"
+    for threads in (1, 2):
+        args = ["evaluate", "--all", f"results_dir={results_dir}", *EVAL, f"out_dir={out_dir}", f"torch_threads={threads}"]
+        with redirect_stdout(io.StringIO()):
+            assert main(args) == 0
+        assert seen[-2:] == [threads, threads] and torch.get_num_threads() == before
+    names = sorted(p.name for p in (out_dir / "cache").glob("result_*.npz"))
+    assert len(names) == 4 and sum("_th1.npz" in n for n in names) == 2 and sum("_th2.npz" in n for n in names) == 2
+    with redirect_stdout(io.StringIO()):  # the caller's count (null): neither of those caches
+        assert main(["evaluate", "--all", f"results_dir={results_dir}", *EVAL, f"out_dir={out_dir}"]) == 0
+    assert len(seen) == 6 and seen[-2:] == [before, before]
+    monkeypatch.setattr(evaluate_module, "evaluate_checkpoint", lambda *a, **k: 1 / 0)
+    run = results_dir / "traj" / "vices" / "seed0"
+    with pytest.raises(ZeroDivisionError):
+        cached_evaluate_checkpoint(run, episodes=5, episode_steps=4, num_envs=2, seed=3, cache_dir=tmp_path / "x", torch_threads=3)
+    assert torch.get_num_threads() == before
+
+
+def test_a_rebuild_removes_the_variant_figures_it_no_longer_makes(results_dir, tmp_path):
+    """Variant figures of runs no longer evaluated (another budget) go; the rebuild's figures and other files stay."""
+    out_dir = tmp_path / "ev"
+    out_dir.mkdir()
+    stale = [out_dir / "collision_forces_variants_9.99M_tree.png", out_dir / "training_curves_variants_9.99M_tree.png"]
+    kept = out_dir / "notes_variants.png"
+    for path in (*stale, kept):
+        path.write_bytes(b"png")
+    with redirect_stdout(io.StringIO()):
+        assert main(["evaluate", "--all", f"results_dir={results_dir}", *EVAL, f"out_dir={out_dir}"]) == 0
+    assert not any(path.exists() for path in stale) and kept.exists()
+    assert (out_dir / "collision_forces.png").is_file() and (out_dir / "training_curves.png").is_file()
 
 
 def test_all_needs_checkpoints(tmp_path):

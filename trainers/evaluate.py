@@ -32,7 +32,8 @@ import hashlib
 import json
 import math
 from collections import defaultdict
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -143,6 +144,9 @@ def validate_eval_config(cfg: DictConfig) -> None:
         raise ConfigError(f"'episode_steps' must be a positive integer or null, got {cfg.episode_steps!r}")
     if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
         raise ConfigError(f"'seed' must be a non-negative integer, got {cfg.seed!r}")
+    threads = cfg.get("torch_threads")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise ConfigError(f"'torch_threads' must be a positive integer or null, got {threads!r}")
     if not isinstance(cfg.get("split_collisions", False), bool):
         raise ConfigError(f"'split_collisions' must be true or false, got {cfg.split_collisions!r}")
     if cfg.all:
@@ -420,6 +424,7 @@ def cached_evaluate_checkpoint(
     scene: SceneSpec | Mapping[str, Any] | None = None,
     cache_dir: str | Path | None = None,
     need_records: bool = False,
+    torch_threads: int | None = None,
 ) -> EvalResult:
     """:func:`evaluate_checkpoint`, reusing ``result_*.npz`` written by an earlier call with the same settings on the
     same checkpoint bytes (its SHA-256 is in the file name and compared) by the same evaluator
@@ -438,6 +443,13 @@ def cached_evaluate_checkpoint(
 
     The run's resolved tree options are part of the key too (stored in the file and compared): a cache written
     before they were stored holds a run evaluated with :data:`trainers.config.LEGACY_TREE_OPTIONS` (or no tree).
+
+    ``torch_threads``: a fresh evaluation runs with this many intra-op threads (:func:`intra_op_threads`; ``None``:
+    the caller's).  A given count is part of the key (``_th<n>``): the count changes the rounding of the tree's
+    batched kernels from the first step on (door, 100 envs: observations differ by up to 0.42 after 40 agent steps
+    between 1 and 2 threads, while the same count reproduces them bit for bit), so results of different counts are
+    different samples of the same policy.  ``None`` keys as before (the shipped caches: torch's default, 2 threads on
+    the 2-core machine that wrote them).
     """
     path = Path(path)
     scene = resolve_scene(scene)
@@ -445,6 +457,8 @@ def cached_evaluate_checkpoint(
     tree = _tree_fields(OmegaConf.create(load_checkpoint(file)["cfg"]))  # run_tree_options upgrades old configs
     digest = file_digest(file)
     protocol = f"s{seed}_e{episodes}_t{episode_steps or 'cfg'}_n{num_envs}"
+    if torch_threads is not None:
+        protocol += f"_th{int(torch_threads)}"
     if scene.key() != PAPER_SCENE.key():
         protocol += f"_scene{hashlib.sha256(scene.key().encode()).hexdigest()[:12]}"
     where = run / "evaluation" if cache_dir is None else Path(cache_dir)
@@ -458,7 +472,8 @@ def cached_evaluate_checkpoint(
         cached = _read_cache(legacy, tree, digest=None, scene=scene.key(), need_records=need_records)
     if cached is not None:
         return EvalResult(checkpoint=str(path), **cached, **tree, scene=scene.key())
-    result = evaluate_checkpoint(path, episodes=episodes, episode_steps=episode_steps, num_envs=num_envs, seed=seed, scene=scene)
+    with intra_op_threads(torch_threads):
+        result = evaluate_checkpoint(path, episodes=episodes, episode_steps=episode_steps, num_envs=num_envs, seed=seed, scene=scene)
     cache.parent.mkdir(parents=True, exist_ok=True)
     np.savez(
         cache,
@@ -780,7 +795,8 @@ def _figure_key(result: EvalResult, default_trees: Mapping[str, str]) -> str:
 
 def write_figures(results: list[EvalResult], out_dir: Path) -> dict[str, Path]:
     """Fig. 4 and 5 of the default rows, and a pair of figures per budget and question with other trees, controllers
-    or settings (:func:`figure_groups`); returns the files by output name."""
+    or settings (:func:`figure_groups`); returns the files by output name.  Variant figures in ``out_dir`` that this
+    set of results no longer makes are removed."""
     main, variants = figure_groups(results)
     trees = {task: task_default_tree(task) for task in {r.task for r in results}}
     outputs: dict[str, Path] = {}
@@ -808,6 +824,12 @@ def write_figures(results: list[EvalResult], out_dir: Path) -> dict[str, Path]:
         label = _frames_label(frames)
         heading = {results[i].task: f"{questions[question]} at {label} frames" for i in indices}
         pair(indices, [_figure_key(results[i], trees) for i in indices], heading, f"_variants_{label}_{question}")
+    # a rebuild over other runs (a budget or question no longer present) would leave the old pair beside the new ones
+    written = {Path(path).name for path in outputs.values()}
+    for pattern in ("collision_forces_variants_*.png", "training_curves_variants_*.png"):
+        for stale in out_dir.glob(pattern):
+            if stale.name not in written:
+                stale.unlink()
     return outputs
 
 
@@ -871,6 +893,18 @@ def find_checkpoints(results_dir: str | Path) -> list[Path]:
     return sorted(Path(results_dir).rglob(f"checkpoints/{LAST}"))
 
 
+@contextmanager
+def intra_op_threads(threads: int | None) -> Iterator[None]:
+    """Run the block with ``torch.set_num_threads(threads)`` (``None``: as it is) and restore the count after it."""
+    previous = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
     """``rmp-vices evaluate``: evaluate one checkpoint or (``all``) every run under ``results_dir``; write the outputs."""
     validate_eval_config(cfg)
@@ -896,6 +930,7 @@ def run_evaluation(cfg: DictConfig) -> dict[str, Path | str]:
             scene=scene,
             cache_dir=cache_dir,
             need_records=bool(cfg.get("split_collisions", False)),
+            torch_threads=cfg.get("torch_threads"),
         )
         for path in checkpoints
     ]
