@@ -29,6 +29,21 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
+class Killed(Exception):
+    """Raised from a training's batch callback to stop it as a kill would (no checkpoint written on the way out)."""
+
+
+def train_killed_after(trainer, batch: int) -> None:
+    """Train ``trainer`` (a ``PPOTrainer``) and kill it once batch ``batch`` is done."""
+
+    def kill(done: int, metrics: dict) -> None:
+        if done == batch:
+            raise Killed
+
+    with pytest.raises(Killed):
+        trainer.train(on_batch=kill)
+
+
 def assert_same_training_state(straight, resumed) -> None:
     """Two ``PPOTrainer`` s hold bit-identical actor, critic and optimiser state (exact-resume checks)."""
     for module in ("actor", "critic"):

@@ -18,7 +18,7 @@ from contextlib import redirect_stdout
 
 import pytest
 import torch
-from conftest import assert_same_training_state
+from conftest import assert_same_training_state, train_killed_after
 from torchrl.data import Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tree_torques import tree_context
@@ -44,10 +44,6 @@ METRIC_HEAD = ("module.0.module.metric_head.weight", "module.0.module.metric_hea
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/conftest.py
-
-
-class Killed(Exception):
-    pass
 
 
 def _policy(actor) -> StructuredRMPPolicy:
@@ -130,13 +126,7 @@ def test_resume_is_exact(tmp_path):
     fresh = {n: p.detach().clone() for n, p in straight.loss.named_parameters() if p.requires_grad}
     straight.train()
     killed = PPOTrainer(compose_config("train", [*TINY, f"run_dir={tmp_path / 'b'}"]))
-
-    def kill(batch: int, metrics: dict) -> None:
-        if batch == 2:
-            raise Killed
-
-    with pytest.raises(Killed):
-        killed.train(on_batch=kill)
+    train_killed_after(killed, 2)
     resumed = PPOTrainer(compose_config("train", [*TINY, f"run_dir={tmp_path / 'b'}"]))
     resumed.train()
     assert len(resumed.state.history) == 1 and resumed.state.updates == straight.state.updates == 8

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from conftest import assert_same_training_state
+from conftest import assert_same_training_state, train_killed_after
 from tensordict import TensorDict
 
 from trainers.cli import main
@@ -36,10 +36,6 @@ TINY = [
 DETERMINISTIC = ("step_reward", "collisions", "joint_limits", "episodes", "loss_objective", "loss_critic", "lr", "clipped_fraction")
 
 
-class Killed(Exception):
-    pass
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """Run A: 4 batches straight through the CLI.  Run B: killed after batch 3 (mid-segment), then resumed."""
@@ -53,13 +49,7 @@ def runs(tmp_path_factory):
         assert main(["train", *TINY, f"run_dir={root / 'a'}"]) == 0
     capture["stderr"] = err.getvalue()
     killed = PPOTrainer(compose_config("train", [*TINY, f"run_dir={root / 'b'}", "logger.progress=false"]))
-
-    def kill(batch: int, metrics: dict) -> None:
-        if batch == 3:
-            raise Killed
-
-    with pytest.raises(Killed):
-        killed.train(on_batch=kill)
+    train_killed_after(killed, 3)
     resumed = PPOTrainer(compose_config("train", [*TINY, f"run_dir={root / 'b'}", "logger.progress=false"]))
     resumed.train()
     straight = PPOTrainer(compose_config("train", [*TINY, f"run_dir={root / 'a'}", "logger.progress=false"]))
@@ -218,13 +208,7 @@ def test_a_run_starts_from_another_runs_checkpoint(runs, tmp_path):
     straight = PPOTrainer(compose_config("train", [*args, f"run_dir={tmp_path / 'd'}"]))
     straight.train()
     killed = PPOTrainer(compose_config("train", [*args, f"run_dir={tmp_path / 'e'}"]))
-
-    def kill(batch: int, metrics: dict) -> None:
-        if batch == 3:
-            raise Killed
-
-    with pytest.raises(Killed):
-        killed.train(on_batch=kill)
+    train_killed_after(killed, 3)
     resumed = PPOTrainer(compose_config("train", [*args, f"run_dir={tmp_path / 'e'}"]))
     resumed.train()
     assert straight.state.batch == resumed.state.batch == 4
