@@ -1,0 +1,167 @@
+"""What door policies do at the handle: where the hand spends its episodes, what it touches, how far the door opens.
+
+For each checkpoint, runs evaluation episodes (the evaluation protocol's env and seeds, deterministic policy) and
+records per agent step the end effector → grip distance ``d`` (the reach term's), the hinge angle, the hand capsule's
+place in the door's frame, its clearance to the grip and its contacts with the panel, the stem and the grip. Prints
+per checkpoint:
+
+* ``early_end_share`` and ``early_end_kinds``: episodes ended before the time limit, and by what (``success``, a
+  collision kind of :data:`envs.safety.COLLISION_KINDS`, ``joint_limit``);
+* ``d_median_m``: the median of ``d`` over the alive steps; ``reach_share``: the share of alive steps with the end
+  effector within :data:`AT_HANDLE` of the grip centre;
+* ``offset_median_m``: the hand capsule centre's median place relative to the grip centre in the door's frame
+  (:func:`door_frame`: ``x`` towards the panel, ``y`` along it away from the hinge, ``z`` up);
+* ``grip_clearance_median_m``: the median distance between the hand capsule and the grip bar;
+* ``hooked_share``: the share of alive steps with the hand capsule's centre in the gap between grip and panel
+  (:func:`in_gap`), where a pull catches the grip; ``ever_hooked_share``: episodes with the hand there at some step;
+* ``touch_share`` per door geom: episodes whose hand touched it at some step;
+* ``max_angle_rad`` quartiles over episodes, and ``opened_share``: episodes whose door opened past
+  :data:`OPENED` at some step.
+
+    python scripts/door_handle.py results/b367_workers/door/rmp_vices/seed6/checkpoints/batch_000112.pt --spheres 0
+
+Last line: one JSON object with those numbers per checkpoint.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from protocol_rollout import protocol_rollout, report_checkpoints
+
+from envs import door, workcell
+from envs.safety import COLLISION_KINDS
+from envs.scene_spec import PAPER_SCENE, SceneSpec
+
+#: The hand is at the handle within this distance of the grip centre, m (the reach term is 0.5 · 0.85 there).
+AT_HANDLE = 0.05
+#: A door turned past this has been moved by the hand, rad (≈ 6°).
+OPENED = 0.1
+#: Door geoms whose contacts with the hand are recorded.
+DOOR_GEOMS = ("door_panel", "door_handle", "door_handle_grip")
+
+
+def door_frame(hand: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """``[N, 3]`` the hand (``[N, 3]`` world, m) in the door's frame: origin on the hinge line at the table's base
+    height 0, ``x`` along the panel's normal away from the robot, ``y`` along the panel, ``z`` up; the frame turns
+    with the door (``angle [N]`` rad about the vertical)."""
+    rel = hand[:, :2] - np.asarray(door.HINGE_XY)[None, :2]
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], hand[:, 2]], axis=1)
+
+
+#: The grip centre in the door's frame (:func:`door_frame`), m.
+GRIP_IN_DOOR = np.array([-door.HANDLE_STEM_LENGTH, door.HANDLE_OFFSET, door.HANDLE_Z])
+
+
+def in_gap(hand: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """``[N]`` bool: the hand (``[N, 3]`` world, m) lies between the grip and the panel at the grip's height and span.
+
+    In the door's frame (origin on the hinge line, ``x`` along the panel's normal away from the robot, ``y`` along the
+    panel, turned by ``angle [N]`` rad about the vertical) the gap is ``-HANDLE_STEM_LENGTH < x < 0`` beside the
+    stem, within the grip's half-length along ``y`` and ±5 cm of the grip's height.
+    """
+    x, y, _ = door_frame(hand, angle).T
+    depth_ok = (x > -door.HANDLE_STEM_LENGTH + door.HANDLE_RADIUS) & (x < -door.PANEL_THICKNESS)
+    span_ok = np.abs(y - door.HANDLE_OFFSET) < door.HANDLE_GRIP_HALF
+    height_ok = np.abs(hand[:, 2] - door.HANDLE_Z) < 0.05
+    return depth_ok & span_ok & height_ok
+
+
+def hand_centres(base, hand_id: int) -> np.ndarray:
+    """``[N, 3]`` world position (m) of each env's hand capsule (``hand_id``) centre: where the hand hooks or not (the
+    end-effector site sits at the capsule's tip, 4-10 cm off it)."""
+    return np.stack([d.geom_xpos[hand_id] for d in base.datas])
+
+
+def grip_clearance(base, hand_id: int, grip_id: int) -> np.ndarray:
+    """``[N]`` MuJoCo's distance (m) between the hand capsule and the grip bar (capped at 0.5; negative: penetration)."""
+    frame = np.zeros(6)
+    return np.array([mujoco.mj_geomDistance(base.model, d, hand_id, grip_id, 0.5, frame) for d in base.datas])
+
+
+def hand_touches(base, hand_ids: np.ndarray, door_ids: np.ndarray) -> np.ndarray:
+    """``[N, len(DOOR_GEOMS)]`` bool: each env's hand has a contact with each door geom now."""
+    out = np.zeros((base.num_envs, len(door_ids)), dtype=bool)
+    for i, d in enumerate(base.datas):
+        for k in range(d.ncon):
+            g1, g2 = int(d.contact.geom1[k]), int(d.contact.geom2[k])
+            for j, g in enumerate(door_ids):
+                if (g1 in hand_ids and g2 == g) or (g2 in hand_ids and g1 == g):
+                    out[i, j] = True
+    return out
+
+
+def door_trace(path: str, episodes: int, seed: int = 12345, scene: SceneSpec = PAPER_SCENE) -> dict[str, np.ndarray]:
+    """Per agent step ``d [E, T]`` (m), ``angle [E, T]`` (rad), ``gap [E, T]``, ``offset [E, T, 3]`` (m, the hand
+    capsule's centre from the grip centre in the door's frame), ``clearance [E, T]`` (m, hand capsule to grip bar),
+    ``touch [E, T, 3]`` and ``alive [E, T]``; per episode ``end [E]`` (what ended it before the time limit, ``""`` for nothing)."""
+    for t, base, running in protocol_rollout(path, episodes, seed, scene):
+        if t < 0:
+            steps = base.max_ticks // base.ticks_per_agent_step
+            dist, angle = np.zeros((episodes, steps)), np.zeros((episodes, steps))
+            gap, alive = np.zeros((episodes, steps), dtype=bool), np.zeros((episodes, steps), dtype=bool)
+            touch = np.zeros((episodes, steps, len(DOOR_GEOMS)), dtype=bool)
+            offset, clearance = np.zeros((episodes, steps, 3)), np.zeros((episodes, steps))
+            end = np.array([""] * episodes, dtype=object)
+            geom = mujoco.mjtObj.mjOBJ_GEOM
+            (hand_id,) = (mujoco.mj_name2id(base.model, geom, name) for name in workcell.HAND_GEOMS)
+            door_ids = [mujoco.mj_name2id(base.model, geom, name) for name in DOOR_GEOMS]
+            continue
+        dist[:, t] = base.handle_distance()
+        angle[:, t] = base.hinge_angle
+        centres = hand_centres(base, hand_id)
+        gap[:, t] = in_gap(centres, base.hinge_angle)
+        offset[:, t] = door_frame(centres, base.hinge_angle) - GRIP_IN_DOOR
+        clearance[:, t] = grip_clearance(base, hand_id, door_ids[DOOR_GEOMS.index("door_handle_grip")])
+        touch[:, t] = hand_touches(base, {hand_id}, door_ids)
+        alive[:, t] = running
+        # the env keeps an ended episode's state until the next step resets it: its cause can be read now
+        for i in np.flatnonzero(running):
+            end[i] = _end_cause(base, i)
+    # causes read at the last alive step of an episode that ran to the time limit are no end
+    end[alive[:, -1]] = ""
+    return {"d": dist, "angle": angle, "gap": gap, "touch": touch, "alive": alive, "end": end, "offset": offset, "clearance": clearance}
+
+
+def _end_cause(base, i: int) -> str:
+    """What would end env ``i``'s episode now: a collision kind, ``joint_limit``, ``success`` or ``""`` (nothing)."""
+    safety = base.safety
+    counts = safety.collision_kind_counts[i]
+    if counts.any():
+        return COLLISION_KINDS[int(np.argmax(counts > 0))]
+    if safety.joint_limit_count[i]:
+        return "joint_limit"
+    if door.door_success(base.hinge_angle[i : i + 1], base.hinge_velocity[i : i + 1], base.reward_config)[0]:
+        return "success"
+    return ""
+
+
+def summarise(trace: dict[str, np.ndarray]) -> dict[str, object]:
+    """The shares and quartiles of the module docstring from :func:`door_trace`'s arrays."""
+    alive, end = trace["alive"], trace["end"]
+    ended = end != ""
+    kinds, counts = np.unique(end[ended], return_counts=True)
+    max_angle = np.where(alive, trace["angle"], 0.0).max(1)
+    return {
+        "episodes": int(len(end)),
+        "early_end_share": round(float(ended.mean()), 3),
+        "early_end_kinds": {str(k): int(c) for k, c in zip(kinds, counts)},
+        "d_median_m": round(float(np.median(trace["d"][alive])), 4),
+        "reach_share": round(float((trace["d"][alive] < AT_HANDLE).mean()), 3),
+        "offset_median_m": [round(float(v), 4) for v in np.median(trace["offset"][alive], axis=0)],
+        "grip_clearance_median_m": round(float(np.median(trace["clearance"][alive])), 4),
+        "hooked_share": round(float(trace["gap"][alive].mean()), 3),
+        "ever_hooked_share": round(float((trace["gap"] & alive).any(1).mean()), 3),
+        "touch_share": {name: round(float((trace["touch"][:, :, j] & alive).any(1).mean()), 3) for j, name in enumerate(DOOR_GEOMS)},
+        "max_angle_rad": [round(float(q), 3) for q in np.quantile(max_angle, [0.25, 0.5, 0.75])],
+        "opened_share": round(float((max_angle > OPENED).mean()), 3),
+    }
+
+
+def summarise_checkpoint(path: str, episodes: int, scene: SceneSpec) -> dict[str, object]:
+    return summarise(door_trace(path, episodes, scene=scene))
+
+
+if __name__ == "__main__":
+    report_checkpoints(__doc__.splitlines()[0], summarise_checkpoint, default_episodes=20)
