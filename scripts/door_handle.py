@@ -12,8 +12,9 @@ per checkpoint:
 * ``offset_median_m``: the hand capsule centre's median place relative to the grip centre in the door's frame
   (:func:`door_frame`: ``x`` towards the panel, ``y`` along it away from the hinge, ``z`` up);
 * ``grip_clearance_median_m``: the median distance between the hand capsule and the grip bar;
-* ``hooked_share``: the share of alive steps with the hand capsule's centre in the gap between grip and panel
-  (:func:`in_gap`), where a pull catches the grip; ``ever_hooked_share``: episodes with the hand there at some step;
+* ``behind_grip_share``: the share of alive steps with the hand capsule's centre between the grip bar and the panel
+  (:func:`behind_grip`), where a pull catches the bar; ``ever_behind_grip_share``: episodes with the hand there at
+  some step;
 * ``touch_share`` per door geom: episodes whose hand touched it at some step;
 * ``max_angle_rad`` quartiles over episodes, and ``opened_share``: episodes whose door opened past
   :data:`OPENED` at some step.
@@ -54,23 +55,24 @@ def door_frame(hand: np.ndarray, angle: np.ndarray) -> np.ndarray:
 GRIP_IN_DOOR = np.array([-door.HANDLE_STEM_LENGTH, door.HANDLE_OFFSET, door.HANDLE_Z])
 
 
-def in_gap(hand: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """``[N]`` bool: the hand (``[N, 3]`` world, m) lies between the grip and the panel at the grip's height and span.
+def behind_grip(hand: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """``[N]`` bool: the hand (``[N, 3]`` world, m) lies behind the grip bar: between the bar and the panel's front face,
+    in front of the panel.
 
-    In the door's frame (origin on the hinge line, ``x`` along the panel's normal away from the robot, ``y`` along the
-    panel, turned by ``angle [N]`` rad about the vertical) the gap is ``-HANDLE_STEM_LENGTH < x < 0`` beside the
-    stem, within the grip's half-length along ``y`` and ±5 cm of the grip's height.
+    In the door's frame (:func:`door_frame`) that is ``-HANDLE_STEM_LENGTH + HANDLE_RADIUS < x < 0``, ``0 < y <
+    PANEL_WIDTH`` and the panel's height; from there a pull towards the robot meets the bar (from in front of it or
+    above it, it does not).
     """
-    x, y, _ = door_frame(hand, angle).T
-    depth_ok = (x > -door.HANDLE_STEM_LENGTH + door.HANDLE_RADIUS) & (x < -door.PANEL_THICKNESS)
-    span_ok = np.abs(y - door.HANDLE_OFFSET) < door.HANDLE_GRIP_HALF
-    height_ok = np.abs(hand[:, 2] - door.HANDLE_Z) < 0.05
+    x, y, z = door_frame(hand, angle).T
+    depth_ok = (x > -door.HANDLE_STEM_LENGTH + door.HANDLE_RADIUS) & (x < 0.0)
+    span_ok = (y > 0.0) & (y < door.PANEL_WIDTH)
+    height_ok = (z > door.PANEL_BOTTOM_Z) & (z < door.PANEL_BOTTOM_Z + door.PANEL_HEIGHT)
     return depth_ok & span_ok & height_ok
 
 
 def hand_centres(base, hand_id: int) -> np.ndarray:
-    """``[N, 3]`` world position (m) of each env's hand capsule (``hand_id``) centre: where the hand hooks or not (the
-    end-effector site sits at the capsule's tip, 4-10 cm off it)."""
+    """``[N, 3]`` world position (m) of each env's hand capsule (``hand_id``) centre: where it meets the grip or not (the
+    end-effector site lies on the capsule's axis 9 cm from its centre, inside its far cap)."""
     return np.stack([d.geom_xpos[hand_id] for d in base.datas])
 
 
@@ -93,14 +95,14 @@ def hand_touches(base, hand_ids: np.ndarray, door_ids: np.ndarray) -> np.ndarray
 
 
 def door_trace(path: str, episodes: int, seed: int = 12345, scene: SceneSpec = PAPER_SCENE) -> dict[str, np.ndarray]:
-    """Per agent step ``d [E, T]`` (m), ``angle [E, T]`` (rad), ``gap [E, T]``, ``offset [E, T, 3]`` (m, the hand
+    """Per agent step ``d [E, T]`` (m), ``angle [E, T]`` (rad), ``behind [E, T]``, ``offset [E, T, 3]`` (m, the hand
     capsule's centre from the grip centre in the door's frame), ``clearance [E, T]`` (m, hand capsule to grip bar),
     ``touch [E, T, 3]`` and ``alive [E, T]``; per episode ``end [E]`` (what ended it before the time limit, ``""`` for nothing)."""
     for t, base, running in protocol_rollout(path, episodes, seed, scene):
         if t < 0:
             steps = base.max_ticks // base.ticks_per_agent_step
             dist, angle = np.zeros((episodes, steps)), np.zeros((episodes, steps))
-            gap, alive = np.zeros((episodes, steps), dtype=bool), np.zeros((episodes, steps), dtype=bool)
+            behind, alive = np.zeros((episodes, steps), dtype=bool), np.zeros((episodes, steps), dtype=bool)
             touch = np.zeros((episodes, steps, len(DOOR_GEOMS)), dtype=bool)
             offset, clearance = np.zeros((episodes, steps, 3)), np.zeros((episodes, steps))
             end = np.array([""] * episodes, dtype=object)
@@ -111,7 +113,7 @@ def door_trace(path: str, episodes: int, seed: int = 12345, scene: SceneSpec = P
         dist[:, t] = base.handle_distance()
         angle[:, t] = base.hinge_angle
         centres = hand_centres(base, hand_id)
-        gap[:, t] = in_gap(centres, base.hinge_angle)
+        behind[:, t] = behind_grip(centres, base.hinge_angle)
         offset[:, t] = door_frame(centres, base.hinge_angle) - GRIP_IN_DOOR
         clearance[:, t] = grip_clearance(base, hand_id, door_ids[DOOR_GEOMS.index("door_handle_grip")])
         touch[:, t] = hand_touches(base, {hand_id}, door_ids)
@@ -121,7 +123,16 @@ def door_trace(path: str, episodes: int, seed: int = 12345, scene: SceneSpec = P
             end[i] = _end_cause(base, i)
     # causes read at the last alive step of an episode that ran to the time limit are no end
     end[alive[:, -1]] = ""
-    return {"d": dist, "angle": angle, "gap": gap, "touch": touch, "alive": alive, "end": end, "offset": offset, "clearance": clearance}
+    return {
+        "d": dist,
+        "angle": angle,
+        "behind": behind,
+        "touch": touch,
+        "alive": alive,
+        "end": end,
+        "offset": offset,
+        "clearance": clearance,
+    }
 
 
 def _end_cause(base, i: int) -> str:
@@ -151,8 +162,8 @@ def summarise(trace: dict[str, np.ndarray]) -> dict[str, object]:
         "reach_share": round(float((trace["d"][alive] < AT_HANDLE).mean()), 3),
         "offset_median_m": [round(float(v), 4) for v in np.median(trace["offset"][alive], axis=0)],
         "grip_clearance_median_m": round(float(np.median(trace["clearance"][alive])), 4),
-        "hooked_share": round(float(trace["gap"][alive].mean()), 3),
-        "ever_hooked_share": round(float((trace["gap"] & alive).any(1).mean()), 3),
+        "behind_grip_share": round(float(trace["behind"][alive].mean()), 3),
+        "ever_behind_grip_share": round(float((trace["behind"] & alive).any(1).mean()), 3),
         "touch_share": {name: round(float((trace["touch"][:, :, j] & alive).any(1).mean()), 3) for j, name in enumerate(DOOR_GEOMS)},
         "max_angle_rad": [round(float(q), 3) for q in np.quantile(max_angle, [0.25, 0.5, 0.75])],
         "opened_share": round(float((max_angle > OPENED).mean()), 3),

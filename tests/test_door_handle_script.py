@@ -16,7 +16,7 @@ from envs import DoorEnv
 from envs import door as D
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from door_handle import DOOR_GEOMS, GRIP_IN_DOOR, door_frame, grip_clearance, hand_centres, hand_touches, in_gap  # noqa: E402
+from door_handle import DOOR_GEOMS, GRIP_IN_DOOR, behind_grip, door_frame, grip_clearance, hand_centres, hand_touches  # noqa: E402
 
 
 def _posed_model(angles: list[float]) -> tuple[mujoco.MjModel, list[mujoco.MjData]]:
@@ -36,11 +36,12 @@ def test_the_grip_centre_stays_put_in_the_door_frame(angle: float) -> None:
     model, (data,) = _posed_model([angle])
     site = data.site("handle_site").xpos[None]
     assert np.allclose(door_frame(site, np.array([angle])), GRIP_IN_DOOR, atol=1e-9)
-    # a point between grip and panel, given in the door body's own frame, is in the gap; one in front of the grip is not
+    # points given in the door body's own frame: between grip and panel is behind the grip; in front of it or above the panel not
     body = data.body("door")
     inside = body.xpos + body.xmat.reshape(3, 3) @ np.array([-0.08, D.HANDLE_OFFSET + 0.05, D.HANDLE_Z - body.xpos[2]])
     front = body.xpos + body.xmat.reshape(3, 3) @ np.array([-0.22, D.HANDLE_OFFSET, D.HANDLE_Z - body.xpos[2]])
-    assert in_gap(np.stack([inside, front]), np.array([angle, angle])).tolist() == [True, False]
+    above = body.xpos + body.xmat.reshape(3, 3) @ np.array([-0.08, D.HANDLE_OFFSET, D.PANEL_BOTTOM_Z + D.PANEL_HEIGHT + 0.05])
+    assert behind_grip(np.stack([inside, front, above]), np.full(3, angle)).tolist() == [True, False, False]
 
 
 def test_hand_touches_are_mujocos_contacts() -> None:
