@@ -194,6 +194,11 @@ class DoorReward:
     ``r = reach · (1 − tanh(reach_scale · d)) + progress · clip(θ / θ_open, 0, 1) − speed · |θ̇|
     + success · [θ ≥ θ_open and |θ̇| < still_speed]``
 
+    ``d`` is the end effector's distance to the reach target (:func:`reach_target`): the grip's centre (VICES), or
+    with ``reach_depth > 0`` a point that far behind it, between the grip and the panel, where a pull catches the
+    grip (the default target is blind to the grip's side, and policies parked in front of it never learn the pull:
+    RESULTS.md, "The parked hands").
+
     Attributes:
         reach: handle-approach weight (0.5).
         reach_scale: 1/m inside the tanh (3).
@@ -202,6 +207,8 @@ class DoorReward:
         success: bonus while the door is open and still (500).
         open_angle: target angle, rad (1.04 ≈ 60°, VICES "≈1.04 rad").
         still_speed: "still" threshold on |θ̇|, rad/s (0.05; our choice, the source gives none).
+        reach_depth: how far behind the grip's centre the reach term's target lies, m, along the panel's normal
+            towards the panel (0: the grip's centre, VICES; at most the stem's length, the panel's face).
     """
 
     reach: float = 0.5
@@ -211,14 +218,32 @@ class DoorReward:
     success: float = 500.0
     open_angle: float = 1.04
     still_speed: float = 0.05
+    reach_depth: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("reach", "reach_scale", "progress", "speed", "success", "open_angle", "still_speed"):
+        for name in ("reach", "reach_scale", "progress", "speed", "success", "open_angle", "still_speed", "reach_depth"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"DoorReward.{name} must be finite and >= 0, got {value}")
         if self.open_angle > HINGE_RANGE[1]:
             raise ValueError(f"DoorReward.open_angle {self.open_angle} rad is beyond the hinge range {HINGE_RANGE}")
+        if self.reach_depth > HANDLE_STEM_LENGTH:
+            raise ValueError(
+                f"DoorReward.reach_depth {self.reach_depth} m puts the reach target behind the panel's face "
+                f"(the grip is {HANDLE_STEM_LENGTH} m in front of it)"
+            )
+
+
+def reach_target(handle_position: np.ndarray, angle: np.ndarray, depth: float) -> np.ndarray:
+    """``[N, 3]`` the reach term's target (m, world): the grip's centre ``handle_position [N, 3]`` moved ``depth`` (m)
+    towards the panel along its normal, which turns with the hinge angle ``angle [N]`` (rad): ``(cos θ, sin θ, 0)``."""
+    if not depth:
+        return np.asarray(handle_position, dtype=np.float64)  # the default: no copy on the per-tick path
+    target = np.array(handle_position, dtype=np.float64)
+    angle = np.asarray(angle, dtype=np.float64)
+    target[:, 0] += depth * np.cos(angle)
+    target[:, 1] += depth * np.sin(angle)
+    return target
 
 
 def door_success(angle: np.ndarray, angular_velocity: np.ndarray, config: DoorReward = DoorReward()) -> np.ndarray:
@@ -235,7 +260,7 @@ def door_reward(
     Args:
         angle: ``[N]`` hinge angle θ, rad (0 closed).
         angular_velocity: ``[N]`` hinge velocity θ̇, rad/s.
-        hand_handle_distance: ``[N]`` distance end-effector site → ``handle_site``, m.
+        hand_handle_distance: ``[N]`` distance end-effector site → the reach target (:func:`reach_target`), m.
         config: the weights.
 
     Returns:

@@ -28,6 +28,8 @@ in the scene's volume (default :data:`envs.door.DOOR_OBSTACLE_VOLUME`).  Trainin
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 
@@ -47,6 +49,9 @@ class DoorEnv(JacoBatchedEnv):
         num_envs: ``N``.
         eval_obstacles: the scene's random spheres per episode (evaluation scenes) instead of parking them.
         reward_config: the reward weights (:class:`envs.door.DoorReward`).
+        reach_depth: the reach target's depth behind the grip, m (:attr:`envs.door.DoorReward.reach_depth`; ``None``:
+            that of ``reward_config``).  A scalar, so that ``task.env_kwargs.reach_depth=0.05`` sets it from the
+            command line.
         scene: the obstacle spheres (:class:`envs.scene_spec.SceneSpec`, default the paper's 2 static 5 cm spheres).
         **kwargs: :class:`~envs.base.JacoBatchedEnv` options (substeps, max_ticks, seed, …);
             ``base_pos`` defaults to :data:`envs.workcell.BASE_POS`.
@@ -56,9 +61,20 @@ class DoorEnv(JacoBatchedEnv):
     n_planes = 2
     observation_size = door.DOOR_OBS_DIM
 
-    def __init__(self, num_envs: int = 1, *, eval_obstacles: bool = False, reward_config: door.DoorReward | None = None, **kwargs) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        eval_obstacles: bool = False,
+        reward_config: door.DoorReward | None = None,
+        reach_depth: float | None = None,
+        **kwargs,
+    ) -> None:
         self.eval_obstacles = eval_obstacles
-        self.reward_config = reward_config if reward_config is not None else door.DoorReward()
+        config = reward_config if reward_config is not None else door.DoorReward()
+        if reach_depth is not None:
+            config = dataclasses.replace(config, reach_depth=float(reach_depth))
+        self.reward_config = config
         kwargs.setdefault("base_pos", tuple(workcell.BASE_POS))
         super().__init__(num_envs, **kwargs)
 
@@ -109,8 +125,10 @@ class DoorEnv(JacoBatchedEnv):
 
     # ---- reward, observation, planes --------------------------------------------------------------
     def handle_distance(self) -> np.ndarray:
-        """``[N]`` distance (m) end-effector site → ``handle_site``."""
-        diff = self.arm.ee_position - self.handle_position
+        """``[N]`` distance (m) end-effector site → the reach target (``handle_site``, the grip's centre, moved
+        ``reward_config.reach_depth`` towards the panel: :func:`envs.door.reach_target`)."""
+        target = door.reach_target(self.handle_position, self.hinge_angle, self.reward_config.reach_depth)
+        diff = self.arm.ee_position - target
         return np.sqrt(np.einsum("ni,ni->n", diff, diff))
 
     def _task_step(self) -> tuple[np.ndarray, np.ndarray]:

@@ -80,7 +80,11 @@ class WarpDoorEnv(WarpJacoEnv):
         c = self.reward_config
         angle, velocity = self.hinge_angle, self.hinge_velocity
         success = (angle >= c.open_angle) & (velocity.abs() < c.still_speed)
-        distance = (self.ee_position - self.handle_position).norm(dim=-1)
+        target = self.handle_position
+        if c.reach_depth:  # the grip's centre moved towards the panel along its turning normal (envs.door.reach_target)
+            normal = torch.stack([torch.cos(angle), torch.sin(angle), torch.zeros_like(angle)], dim=-1)
+            target = target + c.reach_depth * normal
+        distance = (self.ee_position - target).norm(dim=-1)
         dense = c.reach * (1.0 - torch.tanh(c.reach_scale * distance)) + c.progress * (angle / c.open_angle).clamp(0.0, 1.0)
         dense = dense - c.speed * velocity.abs()
         # dense terms per tick = per agent step / T (as the C env); the success bonus once

@@ -169,6 +169,37 @@ def test_door_reward_hand_calculation_and_success() -> None:
     assert not out["safety", "collision"].any()
 
 
+@pytest.mark.parametrize("angle", [0.0, 0.5])
+def test_door_reach_depth_moves_the_target_behind_the_grip(angle: float) -> None:
+    """``reach_depth``: the reach term measures the hand's distance to a point that far behind the grip's centre along
+    the panel's normal (the oracle: the door body's own pose in MuJoCo, the point given in its frame); 0 is VICES's
+    grip centre."""
+    depth = 0.05
+    env, deep = DoorEnv(1, seed=4, dtype=torch.float64), DoorEnv(1, seed=4, dtype=torch.float64, reach_depth=depth)
+    for e in (env, deep):
+        e.reset()
+        e.datas[0].qpos[DOF] = angle
+        e.refresh()
+    body = deep.datas[0].body("door")
+    behind = body.xpos + body.xmat.reshape(3, 3) @ np.array([-D.HANDLE_STEM_LENGTH + depth, D.HANDLE_OFFSET, D.HANDLE_Z])
+    ee = deep.datas[0].site("ee_site").xpos
+    assert deep.handle_distance()[0] == pytest.approx(np.linalg.norm(ee - behind), abs=1e-9)
+    assert env.handle_distance()[0] == pytest.approx(np.linalg.norm(ee - deep.datas[0].site("handle_site").xpos), abs=1e-9)
+    assert abs(deep.handle_distance()[0] - env.handle_distance()[0]) > 0.01  # the target moved
+    out, out_deep = env.step(hold(env.current_state()))["next"], deep.step(hold(deep.current_state()))["next"]
+    for e, o in ((env, out), (deep, out_deep)):
+        d = e.datas[0]
+        dense = D.door_reward(d.qpos[DOF], d.qvel[DOF], e.handle_distance(), e.reward_config)
+        assert o["reward"][0, 0].item() == pytest.approx(float(dense[0]) / e.ticks_per_agent_step, abs=1e-9)
+    assert deep.reward_config.reach_depth == depth and env.reward_config.reach_depth == 0.0
+
+
+@pytest.mark.parametrize("depth", [-0.01, float("nan"), 0.2])
+def test_door_reach_depth_out_of_range_is_an_error_naming_it(depth: float) -> None:
+    with pytest.raises(ValueError, match="reach_depth"):
+        DoorEnv(1, reach_depth=depth)
+
+
 def test_block_reward_hand_calculation_and_success() -> None:
     env = BlockEnv(2, seed=5, dtype=torch.float64)
     out = random_steps(env, 5)["next"]
