@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import train_killed_after
 
 from rmp_torch.resolve import resolve
 from rmp_torch.rmp_vices import build_rmp_vices_tree
@@ -254,16 +255,8 @@ def test_logs_of_a_run_killed_before_its_first_checkpoint_are_not_duplicated(tmp
     from trainers.logs import scalars_dir
     from trainers.ppo import PPOTrainer
 
-    class Killed(Exception):
-        pass
-
-    def kill(batch: int, metrics: dict) -> None:
-        if batch == 2:
-            raise Killed
-
     overrides = [*TINY, "collector.batches=4", "checkpoint.every=16", f"run_dir={tmp_path}"]
-    with pytest.raises(Killed):
-        PPOTrainer(compose_config("train", overrides)).train(on_batch=kill)
+    train_killed_after(PPOTrainer(compose_config("train", overrides)), 2)
     assert not (tmp_path / "checkpoints").exists()
     PPOTrainer(compose_config("train", overrides)).train()
     files = list((scalars_dir(tmp_path) / "train").glob("*.csv"))

@@ -28,6 +28,7 @@ wp = pytest.importorskip("warp")
 wp.config.optimization_level = 0
 wp.config.enable_backward = False
 
+from conftest import train_killed_after  # noqa: E402
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 from envs import block as block_task  # noqa: E402
@@ -291,15 +292,7 @@ def test_the_trainer_trains_on_it_and_resumes_exactly(tmp_path) -> None:
     state = straight.train()
     assert (state.batch, state.frames) == (4, 32)
 
-    class Killed(Exception):
-        pass
-
-    def kill(batch: int, metrics: dict) -> None:
-        if batch == 3:
-            raise Killed
-
-    with pytest.raises(Killed):
-        PPOTrainer(compose_config("train", [*tiny, f"run_dir={tmp_path / 'b'}"])).train(on_batch=kill)
+    train_killed_after(PPOTrainer(compose_config("train", [*tiny, f"run_dir={tmp_path / 'b'}"])), 3)
     PPOTrainer(compose_config("train", [*tiny, f"run_dir={tmp_path / 'b'}"])).train()
     for name in ("step_reward", "episodes", "loss_objective", "loss_critic"):
         (steps_a, values_a), (steps_b, values_b) = (read_scalar(tmp_path / run, f"train/{name}") for run in ("a", "b"))

@@ -13,7 +13,7 @@ import io
 
 import pytest
 import torch
-from conftest import assert_same_training_state
+from conftest import assert_same_training_state, train_killed_after
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
@@ -39,10 +39,6 @@ TINY_WORKERS = [
     "checkpoint.every=2",
     "logger.progress=false",
 ]
-
-
-class Killed(Exception):
-    pass
 
 
 class RecordingTrainer(PPOTrainer):
@@ -75,13 +71,8 @@ def worker_runs(tmp_path_factory):
     runs["a"] = _trainer(root, "a")
     runs["a"].train()
 
-    def kill(batch: int, metrics: dict) -> None:
-        if batch == 3:
-            raise Killed
-
     runs["killed"] = _trainer(root, "b")
-    with pytest.raises(Killed):
-        runs["killed"].train(on_batch=kill)
+    train_killed_after(runs["killed"], 3)
     runs["b"] = _trainer(root, "b")
     runs["b"].train()
     runs["ray"] = _trainer(root, "ray", "collector.backend=ray")
