@@ -457,12 +457,15 @@ def test_door_reaching_matches_mujoco_c(warp_door: WarpDoorEnv) -> None:
         assert torch.equal(rc["next", "safety", key][closed], rw["next", "safety", key][closed]), key
 
 
-@pytest.mark.parametrize("angle, velocity", [(0.6, 0.4), (1.2, 0.0)])
-def test_an_opened_door_turns_the_plane_and_pays_as_on_c(warp_door: WarpDoorEnv, angle: float, velocity: float) -> None:
+@pytest.mark.parametrize("angle, velocity, depth", [(0.6, 0.4, 0.0), (1.2, 0.0, 0.0), (0.6, 0.4, 0.05)])
+def test_an_opened_door_turns_the_plane_and_pays_as_on_c(warp_door: WarpDoorEnv, angle: float, velocity: float, depth: float) -> None:
     """The hinge put at ``angle`` / ``velocity`` by hand in both envs: the panel plane's normal and angular velocity,
-    the progress and speed terms and (open and still) the success bonus and termination after one tick agree."""
-    c_env = DoorEnv(N, seed=2, dtype=torch.float64)
+    the reach (with its target ``depth`` behind the grip), progress and speed terms and (open and still) the success
+    bonus and termination after one tick agree."""
+    c_env = DoorEnv(N, seed=2, dtype=torch.float64, reach_depth=depth)
     c_env.reset()
+    default_config = warp_door.reward_config
+    warp_door.reward_config = c_env.reward_config
     for d in c_env.datas:
         d.qpos[c_env._hinge_qpos], d.qvel[c_env._hinge_dof] = angle, velocity
     c_env.refresh()
@@ -472,7 +475,15 @@ def test_an_opened_door_turns_the_plane_and_pays_as_on_c(warp_door: WarpDoorEnv,
     warp_door.set_hinge(ids, torch.full((N,), angle), torch.full((N,), velocity))
     out_c = c_env.step(c_env.current_state().set("action", c_env.current_state()["robot", "bias"]))["next"]
     state_w = warp_door.current_state()
-    out_w = warp_door.step(state_w.set("action", state_w["robot", "bias"]))["next"].cpu()
+    try:
+        out_w = warp_door.step(state_w.set("action", state_w["robot", "bias"]))["next"].cpu()
+    finally:
+        warp_door.reward_config = default_config
+    if depth:  # the reach term differs from the grip-centred one by more than the reward's tolerance below
+        config = c_env.reward_config
+        centred = np.linalg.norm(c_env.arm.ee_position - c_env.handle_position, axis=1)
+        gain = config.reach * (np.tanh(config.reach_scale * centred) - np.tanh(config.reach_scale * c_env.handle_distance()))
+        assert (np.abs(gain) / c_env.ticks_per_agent_step > 2e-3).all(), gain
     for leaf in ("plane_normals", "plane_angular_velocities", "plane_hand_contact"):
         torch.testing.assert_close(out_w["obstacles", leaf].double(), out_c["obstacles", leaf], rtol=0, atol=1e-4)
     assert (out_c["obstacles", "plane_normals"][:, 1, 0] - (-math.cos(angle))).abs().max() < 0.02  # it turned
