@@ -19,12 +19,14 @@ per checkpoint:
 * ``max_angle_rad`` quartiles over episodes, and ``opened_share``: episodes whose door opened past
   :data:`OPENED` at some step.
 
-    python scripts/door_handle.py results/b367_workers/door/rmp_vices/seed6/checkpoints/batch_000112.pt --spheres 0
+    python scripts/door_handle.py results/b367_workers/door/rmp_vices/seed6/checkpoints/last.pt --episodes 8 --spheres 0
 
 Last line: one JSON object with those numbers per checkpoint.
 """
 
 from __future__ import annotations
+
+from collections.abc import Collection, Sequence
 
 import mujoco
 import numpy as np
@@ -82,7 +84,7 @@ def grip_clearance(base, hand_id: int, grip_id: int) -> np.ndarray:
     return np.array([mujoco.mj_geomDistance(base.model, d, hand_id, grip_id, 0.5, frame) for d in base.datas])
 
 
-def hand_touches(base, hand_ids: np.ndarray, door_ids: np.ndarray) -> np.ndarray:
+def hand_touches(base, hand_ids: Collection[int], door_ids: Sequence[int]) -> np.ndarray:
     """``[N, len(DOOR_GEOMS)]`` bool: each env's hand has a contact with each door geom now."""
     out = np.zeros((base.num_envs, len(door_ids)), dtype=bool)
     for i, d in enumerate(base.datas):
