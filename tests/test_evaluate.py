@@ -450,8 +450,11 @@ def test_figures_hold_the_forces_and_curves_of_their_runs(tmp_path, monkeypatch)
     hists, lines = [], []
     original_hist, original_plot = matplotlib.axes.Axes.hist, matplotlib.axes.Axes.plot
 
+    hist_axes = []
+
     def hist(self, x, *args, **kwargs):
         hists.append((kwargs.get("label"), np.asarray(x)))
+        hist_axes.append(self)
         return original_hist(self, x, *args, **kwargs)
 
     def plot(self, x, y, *args, **kwargs):
@@ -465,6 +468,8 @@ def test_figures_hold_the_forces_and_curves_of_their_runs(tmp_path, monkeypatch)
         ("RMP-VICES (1 collisions, 1 run)", [4.0]),
         ("VICES (3 collisions, 1 run)", [1.0, 2.0, 30.0]),
     ]
+    # one collision per bin at most: the count axis still steps in whole collisions
+    assert all(float(tick).is_integer() for tick in hist_axes[0].get_yticks())
     runs = []
     for seed, offset in enumerate((0.0, 2.0)):
         run = tmp_path / f"seed{seed}"

@@ -24,6 +24,7 @@ matplotlib.use("Agg")  # files only; never needs a display
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from trainers.config import split_variant_label, variant_label  # noqa: E402
@@ -128,6 +129,7 @@ def plot_collision_forces(results, path: Path, keys: list[str] | None = None, *,
         ax.set_title(_title(task, titles), fontsize=10)
         ax.set_xlabel("collision force (N)")
         ax.set_ylabel("colliding agent steps")
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))  # counts: no 0.25 steps on a panel of few collisions
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), frameon=False)
     # no tight_layout: it would shrink the axes to fit a long legend under them; the saved canvas grows instead
     fig.subplots_adjust(wspace=0.28)
