@@ -319,6 +319,17 @@ HANDLE_PATH_CLEARANCE = 0.045 + 0.03
 _SWING_STEP = 0.01
 
 
+def to_door_body_frame(points: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """``points [..., 3]`` (world, m) in the door body's frame at hinge angle ``angle`` (rad, broadcast against
+    ``points[..., 0]``): origin on the hinge line at ``z = 0``, ``x`` along the panel's normal away from the robot,
+    ``y`` along the panel, ``z`` up; the points rotated about the hinge by ``−θ``."""
+    points = np.asarray(points, dtype=np.float64)
+    rel = points[..., :2] - np.asarray(HINGE_XY)
+    c, s = np.cos(angle), np.sin(angle)
+    x, y = c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]
+    return np.stack([x, y, np.broadcast_to(points[..., 2], x.shape)], -1)
+
+
 def door_swing_distance(points: np.ndarray, max_angle: float = HINGE_RANGE[1]) -> np.ndarray:
     """Distance ``[M]`` (m) of ``points [M, 3]`` (world) to the volume swept by the door (panel and handle)
     over hinge angles ``0 … max_angle`` (discretised every 0.01 rad; see :data:`_SWING_STEP`).
@@ -329,17 +340,7 @@ def door_swing_distance(points: np.ndarray, max_angle: float = HINGE_RANGE[1]) -
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     thetas = np.arange(0.0, max_angle + _SWING_STEP, _SWING_STEP)
     thetas[-1] = min(thetas[-1], max_angle)
-    rel = points[None, :, :2] - np.asarray(HINGE_XY)  # [1, M, 2]
-    c, s = np.cos(thetas)[:, None], np.sin(thetas)[:, None]
-    # rotate by -theta: the point in the door body frame at that angle
-    local = np.stack(
-        [
-            c * rel[..., 0] + s * rel[..., 1],
-            -s * rel[..., 0] + c * rel[..., 1],
-            np.broadcast_to(points[None, :, 2], c.shape[:1] + points.shape[:1]),
-        ],
-        -1,
-    )
+    local = to_door_body_frame(points[None], thetas[:, None])  # [T, M, 3]: each point in the door body frame at each angle
     panel_c = np.array([0.5 * PANEL_THICKNESS, 0.5 * PANEL_WIDTH, PANEL_BOTTOM_Z + 0.5 * PANEL_HEIGHT])
     panel_h = np.array([0.5 * PANEL_THICKNESS, 0.5 * PANEL_WIDTH, 0.5 * PANEL_HEIGHT])
     d_panel = box_distance(local, panel_c, panel_h)

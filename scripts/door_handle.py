@@ -10,7 +10,7 @@ per checkpoint:
 * ``d_median_m``: the median of ``d`` over the alive steps; ``reach_share``: the share of alive steps with the end
   effector within :data:`AT_HANDLE` of the grip centre;
 * ``offset_median_m``: the hand capsule centre's median place relative to the grip centre in the door's frame
-  (:func:`door_frame`: ``x`` towards the panel, ``y`` along it away from the hinge, ``z`` up);
+  (:func:`envs.door.to_door_body_frame`: ``x`` towards the panel, ``y`` along it away from the hinge, ``z`` up);
 * ``grip_clearance_median_m``: the median distance between the hand capsule and the grip bar;
 * ``behind_grip_share``: the share of alive steps with the hand capsule's centre between the grip bar and the panel
   (:func:`behind_grip`), where a pull catches the bar; ``ever_behind_grip_share``: episodes with the hand there at
@@ -44,16 +44,7 @@ OPENED = 0.1
 DOOR_GEOMS = ("door_panel", "door_handle", "door_handle_grip")
 
 
-def door_frame(hand: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """``[N, 3]`` the hand (``[N, 3]`` world, m) in the door's frame: origin on the hinge line at the table's base
-    height 0, ``x`` along the panel's normal away from the robot, ``y`` along the panel, ``z`` up; the frame turns
-    with the door (``angle [N]`` rad about the vertical)."""
-    rel = hand[:, :2] - np.asarray(door.HINGE_XY)[None, :2]
-    c, s = np.cos(angle), np.sin(angle)
-    return np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], hand[:, 2]], axis=1)
-
-
-#: The grip centre in the door's frame (:func:`door_frame`), m.
+#: The grip centre in the door's frame (:func:`envs.door.to_door_body_frame`), m.
 GRIP_IN_DOOR = np.array([-door.HANDLE_STEM_LENGTH, door.HANDLE_OFFSET, door.HANDLE_Z])
 
 
@@ -61,11 +52,11 @@ def behind_grip(hand: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """``[N]`` bool: the hand (``[N, 3]`` world, m) lies behind the grip bar: between the bar and the panel's front face,
     in front of the panel.
 
-    In the door's frame (:func:`door_frame`) that is ``-HANDLE_STEM_LENGTH + HANDLE_RADIUS < x < 0``, ``0 < y <
+    In the door's frame (:func:`envs.door.to_door_body_frame`) that is ``-HANDLE_STEM_LENGTH + HANDLE_RADIUS < x < 0``, ``0 < y <
     PANEL_WIDTH`` and the panel's height; from there a pull towards the robot meets the bar (from in front of it or
     above it, it does not).
     """
-    x, y, z = door_frame(hand, angle).T
+    x, y, z = door.to_door_body_frame(hand, angle).T
     depth_ok = (x > -door.HANDLE_STEM_LENGTH + door.HANDLE_RADIUS) & (x < 0.0)
     span_ok = (y > 0.0) & (y < door.PANEL_WIDTH)
     height_ok = (z > door.PANEL_BOTTOM_Z) & (z < door.PANEL_BOTTOM_Z + door.PANEL_HEIGHT)
@@ -116,7 +107,7 @@ def door_trace(path: str, episodes: int, seed: int = 12345, scene: SceneSpec = P
         angle[:, t] = base.hinge_angle
         centres = hand_centres(base, hand_id)
         behind[:, t] = behind_grip(centres, base.hinge_angle)
-        offset[:, t] = door_frame(centres, base.hinge_angle) - GRIP_IN_DOOR
+        offset[:, t] = door.to_door_body_frame(centres, base.hinge_angle) - GRIP_IN_DOOR
         clearance[:, t] = grip_clearance(base, hand_id, door_ids[DOOR_GEOMS.index("door_handle_grip")])
         touch[:, t] = hand_touches(base, {hand_id}, door_ids)
         alive[:, t] = running

@@ -16,7 +16,7 @@ from envs import DoorEnv
 from envs import door as D
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from door_handle import DOOR_GEOMS, GRIP_IN_DOOR, behind_grip, door_frame, grip_clearance, hand_centres, hand_touches  # noqa: E402
+from door_handle import DOOR_GEOMS, GRIP_IN_DOOR, behind_grip, grip_clearance, hand_centres, hand_touches  # noqa: E402
 
 
 def _posed_model(angles: list[float]) -> tuple[mujoco.MjModel, list[mujoco.MjData]]:
@@ -35,7 +35,7 @@ def _posed_model(angles: list[float]) -> tuple[mujoco.MjModel, list[mujoco.MjDat
 def test_the_grip_centre_stays_put_in_the_door_frame(angle: float) -> None:
     model, (data,) = _posed_model([angle])
     site = data.site("handle_site").xpos[None]
-    assert np.allclose(door_frame(site, np.array([angle])), GRIP_IN_DOOR, atol=1e-9)
+    assert np.allclose(D.to_door_body_frame(site, np.array([angle])), GRIP_IN_DOOR, atol=1e-9)
     # points given in the door body's own frame: between grip and panel is behind the grip; in front of it or above the panel not
     body = data.body("door")
     inside = body.xpos + body.xmat.reshape(3, 3) @ np.array([-0.08, D.HANDLE_OFFSET + 0.05, D.HANDLE_Z - body.xpos[2]])
