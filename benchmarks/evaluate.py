@@ -31,7 +31,7 @@ import torch  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp  # noqa: E402
 
 from trainers.checkpoint import load_checkpoint  # noqa: E402
-from trainers.evaluate import _eval_env, _seed_episodes, load_policy  # noqa: E402
+from trainers.evaluate import load_policy, protocol_env, seed_protocol_episodes  # noqa: E402
 
 DEFAULT_CHECKPOINT = "results/b367_scale_floor/door/rmp_vices/seed3"  # a shipped door run: the slowest task's tree
 
@@ -58,8 +58,8 @@ def main() -> None:
 
     state = load_checkpoint(args.checkpoint)
     cfg, actor = load_policy(state)
-    env = _eval_env(cfg, state, args.num_envs, int(cfg.env.episode_steps))
-    _seed_episodes(env, 12345, 0)
+    env = protocol_env(cfg, state, args.num_envs, int(cfg.env.episode_steps))
+    seed_protocol_episodes(env, 12345, 0)
     results: dict[str, object] = {"checkpoint": args.checkpoint, "task": cfg.task.name, "num_envs": args.num_envs}
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.reset()

@@ -19,7 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from envs.scene_spec import PAPER_SCENE, SceneSpec
 from trainers.checkpoint import load_checkpoint
-from trainers.evaluate import _eval_env, _seed_episodes, load_policy
+from trainers.evaluate import load_policy, protocol_env, seed_protocol_episodes
 
 
 def protocol_rollout(path: str, episodes: int, seed: int = 12345, scene: SceneSpec = PAPER_SCENE) -> Iterator[tuple[int, Any, np.ndarray]]:
@@ -35,9 +35,9 @@ def protocol_rollout(path: str, episodes: int, seed: int = 12345, scene: SceneSp
     state = load_checkpoint(path)
     cfg, actor = load_policy(state)
     steps = int(cfg.env.episode_steps)
-    env = _eval_env(cfg, state, episodes, steps, scene=scene)
+    env = protocol_env(cfg, state, episodes, steps, scene=scene)
     base = env.base_env
-    _seed_episodes(env, seed, 0)
+    seed_protocol_episodes(env, seed, 0)
     try:
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             td = env.reset()

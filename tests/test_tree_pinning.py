@@ -35,9 +35,9 @@ from trainers.config import (
 )
 from trainers.evaluate import (
     EvalResult,
-    _eval_env,
     cached_evaluate_checkpoint,
     load_policy,
+    protocol_env,
     table_rows,
     with_deployed_tree,
     write_table,
@@ -66,7 +66,7 @@ def runs(tmp_path_factory):
 def _joint_limit_nu_b(state: dict) -> float:
     """``nu_b`` of the joint-limit leaf in the evaluation env that ``state`` (a checkpoint) builds."""
     cfg, _ = load_policy(state)
-    env = _eval_env(cfg, state, 1, 2)
+    env = protocol_env(cfg, state, 1, 2)
     try:
         (rmp,) = [t for t in env.transform if isinstance(t, transforms.RMPVICESTransform)]
         (leaf,) = [m for m in rmp.tree.modules() if isinstance(m, JointLimit)]
@@ -164,7 +164,7 @@ def test_an_option_the_defaults_gain_later_does_not_reach_an_older_pinned_run(ru
         (state, float(state["cfg"]["controller"]["kwargs"]["tree_options"]["sphere_collision"]["repulsion"])),
     ):
         cfg, _ = load_policy(checkpoint)
-        env = _eval_env(cfg, checkpoint, 1, 2)
+        env = protocol_env(cfg, checkpoint, 1, 2)
         try:
             (rmp,) = [t for t in env.transform if isinstance(t, transforms.RMPVICESTransform)]
             dampers = {n.split(".")[-1]: m for n, m in rmp.tree.named_modules() if isinstance(m, CollisionDamper)}

@@ -186,7 +186,12 @@ def load_policy(state: dict) -> tuple[DictConfig, torch.nn.Module]:
     return cfg, actor.eval()
 
 
-def _eval_env(cfg: DictConfig, state: dict, num_envs: int, episode_steps: int, scene: SceneSpec = PAPER_SCENE):
+def protocol_env(cfg: DictConfig, state: dict, num_envs: int, episode_steps: int, scene: SceneSpec = PAPER_SCENE):
+    """The evaluation env of a checkpoint: ``num_envs`` MuJoCo envs with the protocol's obstacle scenes.
+
+    ``cfg``/``state``: :func:`load_policy`'s config and the checkpoint it came from (its observation statistics are
+    loaded and frozen). Seed its episodes with :func:`seed_protocol_episodes` before each reset.
+    """
     # the protocol's scenes are the C env's seeded ones whatever simulator a run trained on: every run is evaluated
     # on the same episodes
     env = make_env(cfg, num_envs=num_envs, seed=0, eval_obstacles=True, episode_steps=episode_steps, scene=scene, backend="mujoco")
@@ -197,7 +202,7 @@ def _eval_env(cfg: DictConfig, state: dict, num_envs: int, episode_steps: int, s
     return env
 
 
-def _seed_episodes(env, seed: int, first: int) -> None:
+def seed_protocol_episodes(env, seed: int, first: int) -> None:
     """Give env ``i`` the numpy stream of episode ``first + i`` (see the module docstring)."""
     base = env.base_env
     base.rngs = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(first + i,))) for i in range(base.num_envs)]
@@ -229,11 +234,11 @@ def evaluate_checkpoint(
     cfg, actor = load_policy(state)
     steps = int(episode_steps or cfg.env.episode_steps)
     n = min(num_envs, episodes)
-    env = _eval_env(cfg, state, n, steps, scene)
+    env = protocol_env(cfg, state, n, steps, scene)
     out: dict[str, list] = defaultdict(list)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for first in range(0, episodes, n):
-            _seed_episodes(env, seed, first)
+            seed_protocol_episodes(env, seed, first)
             td = env.reset()
             out["sphere_centers"].append(td.get(("obstacles", "sphere_centers")).numpy())
             roll = env.rollout(steps, actor, auto_reset=False, tensordict=td, break_when_any_done=False, break_when_all_done=True)
@@ -863,8 +868,8 @@ def write_rollout_gif(path: str | Path, out: Path, *, steps: int, seed: int, sce
         return f"skipped: {reason}"
     state = load_checkpoint(path)
     cfg, actor = load_policy(state)
-    env = _eval_env(cfg, state, 1, int(cfg.env.episode_steps), scene)
-    _seed_episodes(env, seed, 0)
+    env = protocol_env(cfg, state, 1, int(cfg.env.episode_steps), scene)
+    seed_protocol_episodes(env, seed, 0)
     frames = []
     try:
         with (
